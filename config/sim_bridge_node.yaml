@@ -1,0 +1,17 @@
+# sim_bridge_node parameters (all declared in sim_bridge_node/config.py with type and range).
+sim_bridge_node:
+  ros__parameters:
+    cell_description: ""         # path of the cell YAML; "" = config/cells/bin_transfer.yaml
+    seed: 0                      # scene seed [1]; /sim/reset moves to seed + 1
+    object_count: -1             # objects dropped [1]; -1 = the description's default mix
+    randomize_bins: true         # draw bin poses/sizes within the description's ranges
+    real_time_factor: 1.0        # sim s per wall s [1]; 0 = as fast as possible
+    physics_rate_hz: 240.0       # physics step rate, sim time [Hz]
+    joint_state_rate_hz: 120.0   # /joint_states rate, sim time [Hz] (>= 100)
+    cameras_enabled: true        # render and publish both RGB-D cameras
+    camera_rate_hz: 0.0          # camera rate, sim time [Hz]; 0 = each camera's rate_hz
+    depth_noise: true            # D435-class depth noise from the description
+    slip_probability: 0.0        # chance a sealed hold slips during transfer [1]
+    start_tolerance_rad: 0.01    # max first-point distance from the current position [rad]
+    ground_truth_rate_hz: 10.0   # /sim/objects and /sim/scene_summary rate, sim time [Hz]
+    diagnostics_rate_hz: 1.0     # /diagnostics rate, sim time [Hz]

@@ -1,0 +1,56 @@
+"""sim_bridge_node parameters: declared once here, read into a frozen config."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cell_core.parameters import ParameterSpec
+
+PARAMETERS = (
+    ParameterSpec("cell_description", "", "path of the cell description YAML; '' = the default "
+                  "config/cells/bin_transfer.yaml"),
+    ParameterSpec("seed", 0, "scene seed [1]; /sim/reset moves to seed + 1", 0, 2**31 - 1),
+    ParameterSpec("object_count", -1, "objects dropped into the source bin [1]; -1 = the "
+                  "description's default mix", -1, 60),
+    ParameterSpec("randomize_bins", True, "draw bin poses and sizes within their ranges"),
+    ParameterSpec("real_time_factor", 1.0, "sim seconds per wall second [1]; 0 = as fast as "
+                  "possible", 0.0, 100.0),
+    ParameterSpec("physics_rate_hz", 240.0, "physics step rate, sim time [Hz]", 100.0, 2000.0),
+    ParameterSpec("joint_state_rate_hz", 120.0, "/joint_states rate, sim time [Hz]", 100.0,
+                  1000.0),
+    ParameterSpec("cameras_enabled", True, "render and publish the RGB-D cameras"),
+    ParameterSpec("camera_rate_hz", 0.0, "camera rate, sim time [Hz]; 0 = each camera's "
+                  "rate_hz from the description", 0.0, 90.0),
+    ParameterSpec("depth_noise", True, "apply the described D435-class depth noise"),
+    ParameterSpec("slip_probability", 0.0, "chance a sealed hold slips off during transfer [1]",
+                  0.0, 1.0),
+    ParameterSpec("start_tolerance_rad", 0.01, "largest distance of a trajectory's first point "
+                  "(at time 0) from the current position [rad]", 0.0, 0.2),
+    ParameterSpec("ground_truth_rate_hz", 10.0, "/sim/objects and /sim/scene_summary rate, sim "
+                  "time [Hz]", 0.1, 100.0),
+    ParameterSpec("diagnostics_rate_hz", 1.0, "/diagnostics rate, sim time [Hz]", 0.1, 10.0),
+)
+
+
+@dataclass(frozen=True)
+class SimBridgeConfig:
+    cell_description: str
+    seed: int
+    object_count: int
+    randomize_bins: bool
+    real_time_factor: float
+    physics_rate_hz: float
+    joint_state_rate_hz: float
+    cameras_enabled: bool
+    camera_rate_hz: float
+    depth_noise: bool
+    slip_probability: float
+    start_tolerance_rad: float
+    ground_truth_rate_hz: float
+    diagnostics_rate_hz: float
+
+    @classmethod
+    def defaults(cls, **overrides) -> SimBridgeConfig:
+        values = {spec.name: spec.default for spec in PARAMETERS}
+        values.update(overrides)
+        return cls(**values)

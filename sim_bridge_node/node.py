@@ -1,0 +1,332 @@
+"""sim_bridge_node: the simulated cell behind the interface a real robot driver offers.
+
+Thin rclpy wrapper around ``SimBridge``. A dedicated sim-loop thread owns the simulator: it
+steps physics, paces sim time to the wall clock (``real_time_factor``), publishes /clock, joint
+states, camera frames, ground truth and diagnostics. ROS callbacks never touch the simulator; they
+put commands on a queue the loop drains before each step, so the simulation stays deterministic
+and single-threaded. Interfaces: docs/interfaces.md.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import queue
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from cell_core.description import load_cell_description
+from cell_core.msg_to_numpy import trajectory_command_from_msg
+from cell_core.node_main import run_node
+from cell_core.numpy_to_msg import (
+    camera_info_msg,
+    image_msg,
+    joint_state_msg,
+    key_values,
+    seconds_to_time,
+    xyz_quat_to_pose_msg,
+)
+from cell_core.parameters import read_parameters
+from sim_bridge_node.arm_controller import ControllerState
+from sim_bridge_node.bridge import SimBridge
+from sim_bridge_node.config import PARAMETERS, SimBridgeConfig
+from sim_bridge_node.ground_truth import location_counts
+from sim_bridge_node.joint_trajectory import TrajectoryRejected
+
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+RESET_TIMEOUT_S = 60.0
+VACUUM_PERIOD_S = 0.05
+RTF_WINDOW_S = 2.0
+RENDER_TIMEOUT_S = 10.0
+
+
+class SimBridgeNode(Node):
+    def __init__(self):
+        super().__init__("sim_bridge_node")
+        self.config = SimBridgeConfig(**read_parameters(self, PARAMETERS))
+        self.cell = load_cell_description(self.config.cell_description or None)
+        self.arm = self.cell.arm
+        self.bridge = SimBridge(self.cell, self.config)
+        self._commands: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+
+        self._clock_pub = self.create_publisher(Clock, "/clock", RELIABLE_10)
+        self._joint_pub = self.create_publisher(JointState, "joint_states", RELIABLE_10)
+        self._vacuum_pub = self.create_publisher(Bool, "gripper/vacuum", RELIABLE_10)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics",
+                                                      RELIABLE_10)
+        self._objects_pub = self.create_publisher(PoseArray, "sim/objects", RELIABLE_10)
+        self._summary_pub = self.create_publisher(DiagnosticStatus, "sim/scene_summary",
+                                                  RELIABLE_10)
+        self._camera_pubs = {}
+        if self.config.cameras_enabled:
+            for name in self.cell.cameras:
+                self._camera_pubs[name] = (
+                    self.create_publisher(Image, f"{name}/color/image_raw", IMAGE_QOS),
+                    self.create_publisher(Image, f"{name}/aligned_depth_to_color/image_raw",
+                                          IMAGE_QOS),
+                    self.create_publisher(CameraInfo, f"{name}/color/camera_info", IMAGE_QOS),
+                    self.create_publisher(Image, f"sim/{name}/instance_mask", IMAGE_QOS),
+                )
+        self.create_subscription(JointTrajectory, "arm_controller/joint_trajectory",
+                                 self._on_trajectory, RELIABLE_10)
+        self.create_subscription(Bool, "estop", self._on_estop, RELIABLE_10)
+        self.create_service(SetBool, "gripper/set_suction", self._on_set_suction)
+        # The reset service waits for the sim thread to rebuild the scene; its own group keeps
+        # the other callbacks running meanwhile (MultiThreadedExecutor in main()).
+        self.create_service(Trigger, "sim/reset", self._on_reset,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+
+        self._rtf_samples: collections.deque = collections.deque()
+        self._camera_stamps = {name: collections.deque(maxlen=20) for name in self.cell.cameras}
+        self._last_vacuum = None
+        self.fatal_error: Exception | None = None
+        self._thread = threading.Thread(target=self._sim_loop, name="sim_loop", daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f"cell '{self.cell.name}' seed {self.bridge.seed}, {len(self.bridge.scene.drops)} "
+            f"objects, real_time_factor {self.config.real_time_factor}")
+
+    # --- callbacks (any executor thread): enqueue only ---------------------------------------
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        command = trajectory_command_from_msg(msg)
+        self._commands.put(lambda: self._execute(command))
+
+    def _execute(self, command) -> None:
+        try:
+            spline = self.bridge.submit_trajectory(command)
+        except TrajectoryRejected as rejection:
+            self.get_logger().error(str(rejection))
+            self._publish_diagnostics()
+            return
+        self.get_logger().info(f"executing {len(command.points)} points over "
+                               f"{spline.duration_s:.3f} s")
+
+    def _on_estop(self, msg: Bool) -> None:
+        pressed = bool(msg.data)
+        self._commands.put(lambda: self.bridge.set_estop(pressed))
+
+    def _on_set_suction(self, request: SetBool.Request, response: SetBool.Response):
+        on = bool(request.data)
+        self._commands.put(lambda: self.bridge.set_suction(on))
+        response.success = True
+        response.message = f"suction {'on' if on else 'off'}"
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        done: concurrent.futures.Future = concurrent.futures.Future()
+
+        def reset():
+            try:
+                done.set_result(self.bridge.reset())
+            except Exception as error:  # noqa: BLE001 - reported to the caller; loop goes on
+                done.set_exception(error)
+
+        self._commands.put(reset)
+        try:
+            seed = done.result(timeout=RESET_TIMEOUT_S)
+        except concurrent.futures.TimeoutError:
+            response.success, response.message = False, f"reset took over {RESET_TIMEOUT_S} s"
+            return response
+        except Exception as error:  # noqa: BLE001 - the reason goes back in the response
+            response.success, response.message = False, f"reset failed: {error}"
+            return response
+        response.success = True
+        response.message = f"seed {seed}: {len(self.bridge.scene.drops)} objects"
+        self.get_logger().info(f"scene reset to seed {seed}")
+        return response
+
+    # --- the sim loop ------------------------------------------------------------------------
+    def _sim_loop(self) -> None:
+        try:
+            self._run_sim_loop()
+        except Exception as error:  # noqa: BLE001 - the node must not outlive its simulator
+            if self._stop.is_set() or not self.context.ok():
+                return  # shutting down: publishers went away under the loop
+            self.fatal_error = error
+            self.get_logger().fatal(f"sim loop stopped: {error!r}")
+            self.context.try_shutdown()
+            raise
+
+    def _run_sim_loop(self) -> None:
+        config, bridge = self.config, self.bridge
+        steps_per_joint_state = max(1, round(config.physics_rate_hz / config.joint_state_rate_hz))
+        camera_period = {
+            name: 1.0 / (config.camera_rate_hz or camera.rate_hz)
+            for name, camera in self.cell.cameras.items()
+        }
+        next_camera = dict.fromkeys(camera_period, 0.0)
+        next_truth = next_diagnostics = next_vacuum = 0.0
+        wall_start, sim_start = time.monotonic(), bridge.time_s
+        step = 0
+        while not self._stop.is_set() and self.context.ok():
+            while not self._commands.empty():
+                self._commands.get_nowait()()
+                if bridge.time_s < sim_start:  # never: sim time is monotonic across resets
+                    sim_start = bridge.time_s
+            bridge.step()
+            step += 1
+            now = bridge.time_s
+            self._clock_pub.publish(Clock(clock=seconds_to_time(now)))
+            if step % steps_per_joint_state == 0:
+                positions, velocities = bridge.joint_state()
+                self._joint_pub.publish(joint_state_msg(now, self.arm.joint_names, positions,
+                                                        velocities))
+            if bridge.vacuum != self._last_vacuum or now >= next_vacuum:
+                self._last_vacuum = bridge.vacuum
+                self._vacuum_pub.publish(Bool(data=bridge.vacuum))
+                next_vacuum = now + VACUUM_PERIOD_S
+            if self._camera_pubs:
+                self._cameras(now, next_camera, camera_period)
+            if now >= next_truth:
+                self._publish_ground_truth(now)
+                next_truth = now + 1.0 / config.ground_truth_rate_hz
+            if now >= next_diagnostics:
+                self._publish_diagnostics()
+                next_diagnostics = now + 1.0 / config.diagnostics_rate_hz
+            self._pace(wall_start, sim_start, now)
+
+    def _pace(self, wall_start: float, sim_start: float, now: float) -> None:
+        wall = time.monotonic()
+        self._rtf_samples.append((wall, now))
+        while self._rtf_samples and wall - self._rtf_samples[0][0] > RTF_WINDOW_S:
+            self._rtf_samples.popleft()
+        if self.config.real_time_factor > 0:
+            ahead_s = wall_start + (now - sim_start) / self.config.real_time_factor - wall
+            if ahead_s > 0:
+                self._stop.wait(ahead_s)  # pacing sim time to the wall clock
+
+    @property
+    def achieved_real_time_factor(self) -> float:
+        if len(self._rtf_samples) < 2:
+            return 0.0
+        (w0, s0), (w1, s1) = self._rtf_samples[0], self._rtf_samples[-1]
+        return (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
+
+    def _cameras(self, now: float, next_camera: dict, camera_period: dict) -> None:
+        for frame in self.bridge.poll_frames():
+            self._publish_frame(frame)
+        due = [name for name, t in next_camera.items() if now >= t]
+        if not due:
+            return
+        if self.bridge.renderer_busy:
+            if self.config.real_time_factor > 0:
+                return  # real time: physics never waits for rendering; the frame is skipped
+            # As fast as possible: lockstep, so cameras keep their rate in sim time.
+            for frame in self.bridge.wait_frames(RENDER_TIMEOUT_S):
+                self._publish_frame(frame)
+        for name in due:  # a late renderer skips frames rather than queueing them
+            next_camera[name] = max(next_camera[name] + camera_period[name], now)
+        for frame in self.bridge.request_frames(due):
+            self._publish_frame(frame)
+
+    def _publish_frame(self, frame) -> None:
+        camera = self.cell.cameras[frame.camera_name]
+        color_pub, depth_pub, info_pub, mask_pub = self._camera_pubs[frame.camera_name]
+        frame_id = camera.optical_frame
+        color_pub.publish(image_msg(frame.stamp_s, frame_id, frame.rgb, "rgb8"))
+        depth_pub.publish(image_msg(frame.stamp_s, frame_id, frame.depth_mm, "16UC1"))
+        info_pub.publish(camera_info_msg(frame.stamp_s, frame_id, camera.width_px,
+                                         camera.height_px, camera.camera_matrix))
+        mask_pub.publish(image_msg(frame.stamp_s, frame_id, frame.instance_mask, "16UC1"))
+        self._camera_stamps[frame.camera_name].append(frame.stamp_s)
+
+    def _publish_ground_truth(self, now: float) -> None:
+        poses = PoseArray()
+        poses.header.stamp = seconds_to_time(now)
+        poses.header.frame_id = self.cell.world_frame
+        poses.poses = [xyz_quat_to_pose_msg(p, q) for p, q in self.bridge.object_poses()]
+        self._objects_pub.publish(poses)
+        locations = self.bridge.object_locations()
+        counts = location_counts(locations, self.bridge.scene.bins)
+        summary = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="scene", hardware_id=f"seed_{self.bridge.seed}",
+            message=", ".join(f"{k} {v}" for k, v in counts.items()))
+        values = {"seed": self.bridge.seed, "sim_time_s": f"{now:.3f}",
+                  "object_count": len(locations)}
+        values.update({f"count_{k}": v for k, v in counts.items()})
+        for drop, location in zip(self.bridge.scene.drops, locations, strict=True):
+            values[f"object_{drop.object_id}"] = f"{drop.model_name} {location}"
+        summary.values = key_values(values)
+        self._summary_pub.publish(summary)
+
+    def _publish_diagnostics(self) -> None:
+        bridge = self.bridge
+        controller = bridge.controller
+        state = bridge.controller_state
+        rejection = controller.last_rejection
+        level = DiagnosticStatus.OK
+        if state in (ControllerState.STOPPING, ControllerState.ESTOPPED):
+            level = DiagnosticStatus.WARN
+        if rejection is not None and bridge.time_s - rejection.time_s < 2.0:
+            level = DiagnosticStatus.ERROR
+        controller_status = DiagnosticStatus(
+            level=level, name="sim_bridge_node: arm_controller", hardware_id=self.arm.name,
+            message=(f"rejected: {rejection.reason.value}" if level == DiagnosticStatus.ERROR
+                     else state.value))
+        controller_status.values = key_values({
+            "state": state.value,
+            "accepted": controller.accepted_count,
+            "rejected": controller.rejected_count,
+            "last_rejection_reason": rejection.reason.value if rejection else "",
+            "last_rejection_detail": rejection.detail if rejection else "",
+            "last_rejection_time_s": f"{rejection.time_s:.3f}" if rejection else "",
+        })
+        rtf = self.achieved_real_time_factor
+        simulation = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="sim_bridge_node: simulation",
+            hardware_id="pybullet", message=f"real time factor {rtf:.2f}")
+        camera_rates = {}
+        for name, stamps in self._camera_stamps.items():
+            span = stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
+            camera_rates[f"camera_{name}_rate_hz"] = (
+                f"{(len(stamps) - 1) / span:.2f}" if span > 0 else "0")
+        simulation.values = key_values({
+            "sim_time_s": f"{bridge.time_s:.3f}", "seed": bridge.seed,
+            "real_time_factor_target": self.config.real_time_factor,
+            "real_time_factor_achieved": f"{rtf:.3f}", **camera_rates})
+        counts = location_counts(bridge.object_locations(), bridge.scene.bins)
+        objects = DiagnosticStatus(level=DiagnosticStatus.OK, name="sim_bridge_node: objects",
+                                   hardware_id="scene",
+                                   message=", ".join(f"{k} {v}" for k, v in counts.items()))
+        objects.values = key_values(counts)
+        gripper = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="sim_bridge_node: gripper", hardware_id="suction",
+            message="holding" if bridge.vacuum else "empty")
+        gripper.values = key_values({
+            "suction_on": bridge.suction.suction_on, "vacuum": bridge.vacuum,
+            "last_hold_end": bridge.suction.last_hold_end.value
+            if bridge.suction.last_hold_end else "",
+            "load_n": f"{bridge.suction.last_load_n:.2f}"})
+        array = DiagnosticArray()
+        array.header.stamp = seconds_to_time(bridge.time_s)
+        array.status = [controller_status, simulation, objects, gripper]
+        self._diagnostics_pub.publish(array)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        self.bridge.close()
+
+
+def main(args=None) -> int:
+    from rclpy.executors import MultiThreadedExecutor
+
+    return run_node(SimBridgeNode, args, executor_factory=lambda: MultiThreadedExecutor(2))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

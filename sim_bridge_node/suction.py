@@ -1,0 +1,165 @@
+"""Simulated vacuum gripper: seal detection by ray tests around the cup lip, load-limited hold.
+
+A seal forms only when suction is on and at least ``seal_rim_fraction`` of the rays cast around
+the lip (over the bellows' compliance range) hit the same catalogued object, with surface
+normals within ``seal_max_tilt_deg`` of the cup axis. The object is then held by a fixed
+constraint at the pose it already has (nothing is moved to the cup). The hold breaks when the
+load the cup must carry exceeds ``max_holding_force_n``:
+
+    load = max(pull, 0) + |shear| / CUP_SHEAR_FRICTION + |peel moment| / cup_radius
+
+where pull is the force along the cup axis, shear the force across it and the peel moment the
+moment about the lip centre, all of m (a - g) at the object's centre of mass. ``slip_probability``
+makes a sealed hold fail at a random moment in its first seconds, for fault tests.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+
+from cell_core.end_effectors import SuctionCupDescription
+from cell_core.poses import invert, matrix_from_xyz_quat, xyz_quat_from_matrix
+from sim_bridge_node.world import GRAVITY_M_S2, SimWorld
+
+CUP_SHEAR_FRICTION = 0.5
+RAY_COUNT = 16
+RAY_RADIUS_FRACTION = 0.85
+ACCELERATION_FILTER_S = 0.02
+SLIP_WINDOW_S = (0.3, 2.0)
+
+
+class HoldEnd(enum.Enum):
+    RELEASED = "released"
+    OVERLOAD = "overload"
+    SLIP = "slip_injected"
+
+
+@dataclass(frozen=True)
+class SealProbe:
+    """What the rim rays found: the body most of them hit, and the share that qualified."""
+
+    body_id: int | None
+    rim_fraction: float
+    max_tilt_deg: float
+
+
+class SuctionGripper:
+    def __init__(self, world: SimWorld, tool: SuctionCupDescription, rng: np.random.Generator,
+                 slip_probability: float = 0.0):
+        self.world = world
+        self.client = world.client
+        self.tool = tool
+        self.rng = rng
+        self.slip_probability = slip_probability
+        self.suction_on = False
+        self.held_body: int | None = None
+        self.last_hold_end: HoldEnd | None = None
+        self.last_load_n = 0.0
+        self._constraint: int | None = None
+        self._slip_at_s: float | None = None
+        self._previous_velocity: np.ndarray | None = None
+        self._acceleration = np.zeros(3)
+
+    @property
+    def vacuum(self) -> bool:
+        """True while the seal holds an object (the pressure-switch signal)."""
+        return self.held_body is not None
+
+    def set_suction(self, on: bool) -> None:
+        self.suction_on = on
+        if not on and self.held_body is not None:
+            self._drop(HoldEnd.RELEASED)
+
+    def probe_seal(self) -> SealProbe:
+        """Cast rays parallel to the cup axis around the lip, over the compliance range."""
+        tool_pose = self.world.tool_pose_world()
+        axis = tool_pose[:3, 2]
+        angles = np.linspace(0.0, 2 * np.pi, RAY_COUNT, endpoint=False)
+        radius = self.tool.cup_radius_m * RAY_RADIUS_FRACTION
+        rim = (tool_pose[:3, 3] + radius * (np.cos(angles)[:, None] * tool_pose[:3, 0]
+                                            + np.sin(angles)[:, None] * tool_pose[:3, 1]))
+        reach = self.tool.compliance_m
+        starts = rim - axis * (reach * 0.98)
+        ends = rim + axis * reach
+        hits = self.client.rayTestBatch(starts.tolist(), ends.tolist())
+        cos_limit = np.cos(np.radians(self.tool.seal_max_tilt_deg))
+        bodies = [h[0] for h in hits if h[0] >= 0 and self.world.object_index(h[0]) is not None]
+        if not bodies:
+            return SealProbe(None, 0.0, 90.0)
+        body = max(set(bodies), key=bodies.count)
+        good, worst_tilt = 0, 0.0
+        for hit in hits:
+            if hit[0] != body:
+                continue
+            cos_tilt = float(np.dot(-np.asarray(hit[4]), axis))
+            worst_tilt = max(worst_tilt, float(np.degrees(np.arccos(np.clip(cos_tilt, -1, 1)))))
+            if cos_tilt >= cos_limit:
+                good += 1
+        return SealProbe(body, good / RAY_COUNT, worst_tilt)
+
+    def update(self, now_s: float, dt_s: float) -> HoldEnd | None:
+        """Advance one physics step; returns how a hold ended during it, if one did."""
+        if not self.suction_on:
+            return None
+        if self.held_body is None:
+            probe = self.probe_seal()
+            if probe.body_id is not None and probe.rim_fraction >= self.tool.seal_rim_fraction:
+                self._attach(probe.body_id, now_s)
+            return None
+        load = self._load_n(dt_s)
+        self.last_load_n = load
+        if load > self.tool.max_holding_force_n:
+            return self._drop(HoldEnd.OVERLOAD)
+        if self._slip_at_s is not None and now_s >= self._slip_at_s:
+            return self._drop(HoldEnd.SLIP)
+        return None
+
+    def _attach(self, body: int, now_s: float) -> None:
+        tool_pose = self.world.tool_pose_world()
+        position, orientation = self.client.getBasePositionAndOrientation(body)
+        tool_from_object = invert(tool_pose) @ matrix_from_xyz_quat(position, orientation)
+        xyz, quat = xyz_quat_from_matrix(tool_from_object)
+        arm = self.world.arm
+        self._constraint = self.client.createConstraint(
+            arm.body_id, arm.tool_link_index, body, -1, pybullet.JOINT_FIXED, (0, 0, 0),
+            xyz.tolist(), (0, 0, 0), quat.tolist(), (0, 0, 0, 1))
+        self.client.changeConstraint(self._constraint, maxForce=2000.0)
+        self.held_body = body
+        self._previous_velocity = None
+        self._acceleration = np.zeros(3)
+        self._slip_at_s = None
+        if self.slip_probability > 0 and self.rng.random() < self.slip_probability:
+            self._slip_at_s = now_s + float(self.rng.uniform(*SLIP_WINDOW_S))
+
+    def _drop(self, why: HoldEnd) -> HoldEnd:
+        if self._constraint is not None:
+            self.client.removeConstraint(self._constraint)
+        self._constraint = None
+        self.held_body = None
+        self._slip_at_s = None
+        self.last_hold_end = why
+        return why
+
+    def _load_n(self, dt_s: float) -> float:
+        body = self.held_body
+        mass = self.client.getDynamicsInfo(body, -1)[0]
+        velocity = np.array(self.client.getBaseVelocity(body)[0])
+        if self._previous_velocity is not None:
+            raw = (velocity - self._previous_velocity) / dt_s
+            blend = min(dt_s / ACCELERATION_FILTER_S, 1.0)
+            self._acceleration = (1 - blend) * self._acceleration + blend * raw
+        self._previous_velocity = velocity
+        force = mass * (self._acceleration - np.array([0.0, 0.0, -GRAVITY_M_S2]))
+        tool_pose = self.world.tool_pose_world()
+        axis = tool_pose[:3, 2]
+        position, _ = self.client.getBasePositionAndOrientation(body)
+        lever = np.array(position) - tool_pose[:3, 3]
+        pull = float(-np.dot(force, axis))
+        shear = np.linalg.norm(force + pull * axis)
+        moment = np.cross(lever, force)
+        peel = np.linalg.norm(moment - np.dot(moment, axis) * axis)
+        return max(pull, 0.0) + shear / CUP_SHEAR_FRICTION + peel / self.tool.cup_radius_m
