@@ -7,6 +7,7 @@ sim_bridge_node:
     randomize_bins: true         # draw bin poses/sizes within the description's ranges
     real_time_factor: 1.0        # sim s per wall s [1]; 0 = as fast as possible
     physics_rate_hz: 240.0       # physics step rate, sim time [Hz]
+    clock_rate_hz: 240.0         # /clock rate, sim time [Hz] (at most physics_rate_hz)
     joint_state_rate_hz: 120.0   # /joint_states rate, sim time [Hz] (>= 100)
     cameras_enabled: true        # render and publish both RGB-D cameras
     camera_rate_hz: 0.0          # camera rate, sim time [Hz]; 0 = each camera's rate_hz

@@ -47,6 +47,7 @@ class ArmController:
         self.accepted_count = 0
         self.rejected_count = 0
         self.last_rejection: Rejection | None = None
+        self.estop_pressed_time_s: float | None = None
 
     @property
     def estop_active(self) -> bool:
@@ -97,6 +98,7 @@ class ArmController:
         """Pressed: controlled stop at the acceleration limits, replacing the running trajectory.
         Released: the arm holds where it stopped; the old trajectory is never resumed."""
         if pressed and not self._estop:
+            self.estop_pressed_time_s = now_s
             positions, velocities = self.setpoint(now_s)
             self._active = stop_spline(positions, velocities, self.limits.acceleration_rad_s2,
                                        now_s)

@@ -16,6 +16,8 @@ PARAMETERS = (
     ParameterSpec("real_time_factor", 1.0, "sim seconds per wall second [1]; 0 = as fast as "
                   "possible", 0.0, 100.0),
     ParameterSpec("physics_rate_hz", 240.0, "physics step rate, sim time [Hz]", 100.0, 2000.0),
+    ParameterSpec("clock_rate_hz", 240.0, "/clock rate, sim time [Hz]; at most the physics "
+                  "rate (every node with use_sim_time reads it)", 10.0, 2000.0),
     ParameterSpec("joint_state_rate_hz", 120.0, "/joint_states rate, sim time [Hz]", 100.0,
                   1000.0),
     ParameterSpec("cameras_enabled", True, "render and publish the RGB-D cameras"),
@@ -40,6 +42,7 @@ class SimBridgeConfig:
     randomize_bins: bool
     real_time_factor: float
     physics_rate_hz: float
+    clock_rate_hz: float
     joint_state_rate_hz: float
     cameras_enabled: bool
     camera_rate_hz: float

@@ -242,7 +242,17 @@ def validate_trajectory(command: TrajectoryCommand, limits: JointLimits,
     derivatives = [positions, velocities] + ([accelerations] if accelerations is not None else [])
     spline = BPoly.from_derivatives(times, np.stack(derivatives, axis=1))
     _check_spline(spline, times, limits)
-    return JointSpline(start_time_s=start_time_s, knot_times_s=times, spline=spline)
+    result = JointSpline(start_time_s=start_time_s, knot_times_s=times, spline=spline)
+    if start_time_s < now_s:  # stamped in the past: it would start mid-way, so check there
+        positions_now, _ = result.sample(now_s)
+        error = np.abs(positions_now - current_positions)
+        j = int(np.argmax(error))
+        if error[j] > start_tolerance_rad:
+            raise TrajectoryRejected(
+                RejectionReason.START_MISMATCH,
+                f"stamped {now_s - start_time_s:.3f} s in the past, its setpoint now is "
+                f"{error[j]:.4f} rad from the current position of {limits.joint_names[j]}")
+    return result
 
 
 def stop_spline(positions: np.ndarray, velocities: np.ndarray,

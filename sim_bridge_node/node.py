@@ -116,7 +116,15 @@ class SimBridgeNode(Node):
 
     def _on_estop(self, msg: Bool) -> None:
         pressed = bool(msg.data)
-        self._commands.put(lambda: self.bridge.set_estop(pressed))
+
+        def set_estop():
+            changed = pressed != self.bridge.controller.estop_active
+            self.bridge.set_estop(pressed)
+            if changed:
+                self.get_logger().warning(f"e-stop {'pressed' if pressed else 'released'}")
+                self._publish_diagnostics()
+
+        self._commands.put(set_estop)
 
     def _on_set_suction(self, request: SetBool.Request, response: SetBool.Response):
         on = bool(request.data)
@@ -163,6 +171,7 @@ class SimBridgeNode(Node):
     def _run_sim_loop(self) -> None:
         config, bridge = self.config, self.bridge
         steps_per_joint_state = max(1, round(config.physics_rate_hz / config.joint_state_rate_hz))
+        steps_per_clock = max(1, round(config.physics_rate_hz / config.clock_rate_hz))
         camera_period = {
             name: 1.0 / (config.camera_rate_hz or camera.rate_hz)
             for name, camera in self.cell.cameras.items()
@@ -179,7 +188,8 @@ class SimBridgeNode(Node):
             bridge.step()
             step += 1
             now = bridge.time_s
-            self._clock_pub.publish(Clock(clock=seconds_to_time(now)))
+            if step % steps_per_clock == 0:
+                self._clock_pub.publish(Clock(clock=seconds_to_time(now)))
             if step % steps_per_joint_state == 0:
                 positions, velocities = bridge.joint_state()
                 self._joint_pub.publish(joint_state_msg(now, self.arm.joint_names, positions,
@@ -207,6 +217,10 @@ class SimBridgeNode(Node):
             ahead_s = wall_start + (now - sim_start) / self.config.real_time_factor - wall
             if ahead_s > 0:
                 self._stop.wait(ahead_s)  # pacing sim time to the wall clock
+                return
+        # Running behind or as fast as possible: still let the executor threads take the GIL,
+        # so commands and service calls are handled within a step or two.
+        time.sleep(0)
 
     @property
     def achieved_real_time_factor(self) -> float:
@@ -283,6 +297,8 @@ class SimBridgeNode(Node):
             "last_rejection_reason": rejection.reason.value if rejection else "",
             "last_rejection_detail": rejection.detail if rejection else "",
             "last_rejection_time_s": f"{rejection.time_s:.3f}" if rejection else "",
+            "estop_pressed_time_s": f"{controller.estop_pressed_time_s:.4f}"
+            if controller.estop_pressed_time_s is not None else "",
         })
         rtf = self.achieved_real_time_factor
         simulation = DiagnosticStatus(
