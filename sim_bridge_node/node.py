@@ -269,7 +269,7 @@ class SimBridgeNode(Node):
             level=DiagnosticStatus.OK, name="scene", hardware_id=f"seed_{self.bridge.seed}",
             message=", ".join(f"{k} {v}" for k, v in counts.items()))
         values = {"seed": self.bridge.seed, "sim_time_s": f"{now:.3f}",
-                  "object_count": len(locations)}
+                  "objects_total": len(locations)}
         values.update({f"count_{k}": v for k, v in counts.items()})
         for drop, location in zip(self.bridge.scene.drops, locations, strict=True):
             values[f"object_{drop.object_id}"] = f"{drop.model_name} {location}"

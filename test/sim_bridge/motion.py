@@ -73,16 +73,18 @@ class TestKinematics:
         return matrix_from_xyz_quat(state[4], state[5])
 
     def ik(self, position, quat_xyzw, seed_q, tolerance_m: float = 5e-4) -> np.ndarray:
-        q = np.array(seed_q, float)
-        for _ in range(20):
-            for j, value in zip(self.joints, q, strict=True):
-                self.client.resetJointState(self.body, j, float(value))
-            solution = self.client.calculateInverseKinematics(
-                self.body, self.tool, list(position), list(quat_xyzw),
-                lowerLimits=self.lower, upperLimits=self.upper,
-                jointRanges=[u - lo for lo, u in zip(self.lower, self.upper, strict=True)],
-                restPoses=list(seed_q), maxNumIterations=200, residualThreshold=1e-6)
-            q = np.array(solution[: len(self.joints)])
-            if np.linalg.norm(self.fk(q)[:3, 3] - np.asarray(position)) < tolerance_m:
-                return q
-        raise AssertionError(f"test IK found no solution for {position}")
+        """pybullet's IK without limits, then each joint wrapped by 2 pi into its limits."""
+        for j, value in zip(self.joints, seed_q, strict=True):
+            self.client.resetJointState(self.body, j, float(value))
+        solution = self.client.calculateInverseKinematics(
+            self.body, self.tool, list(position), list(quat_xyzw), maxNumIterations=500,
+            residualThreshold=1e-7)
+        q = np.array(solution[: len(self.joints)])
+        lower, upper = np.array(self.lower), np.array(self.upper)
+        q = np.where(q > upper, q - 2 * np.pi, q)
+        q = np.where(q < lower, q + 2 * np.pi, q)
+        ok = np.all(q >= lower) and np.all(q <= upper)
+        error = np.linalg.norm(self.fk(q)[:3, 3] - np.asarray(position))
+        if not ok or error > tolerance_m:
+            raise AssertionError(f"test IK found no solution for {position}: {q}, {error} m")
+        return q

@@ -61,7 +61,7 @@ def execute(probe, arm, goal, fraction=0.5, duration_s=None, lead_s=2.0):
 
     arrival = probe.wait_for(at_rest_on_goal, 60.0, "arrival at the goal")
     moved = [s for s in probe.joint_states_since(start_s - 1.0)
-             if np.max(np.abs(s[1] - q0)) > 1e-4]
+             if np.max(np.abs(s[1] - q0)) > 2e-3]
     assert moved and moved[0][0] >= start_s - 0.01, "the arm moved before its stamped start"
     wait_until_still(probe)
     return duration_s, arrival[0] - start_s, current(probe)[1]

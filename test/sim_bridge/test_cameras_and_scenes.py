@@ -1,0 +1,62 @@
+"""Acceptance 6 and 8 of issue 2 over DDS: depth back-projected with the published camera_info
+and the described extrinsics against ground truth, and seeded scenes with /sim/reset. Ground
+truth is read here to score the driver; no node of the cell reads it."""
+
+from __future__ import annotations
+
+import numpy as np
+from std_srvs.srv import Trigger
+from test_suction import flat_box, object_poses, summary
+
+from cell_core.msg_to_numpy import camera_matrix_from_info, depth_image_to_metres, image_to_array
+from cell_core.poses import transform_points
+from sim_bridge_node.camera_model import back_project
+
+
+def test_depth_back_projection_matches_ground_truth_top_face(sim_bridge_factory, cell):
+    with sim_bridge_factory(object_count=4, seed=3, depth_noise=False) as (probe, _):
+        camera = "source_camera"
+        probe.subscribe_camera(camera)
+        description = cell.cameras[camera]
+
+        def frame():
+            keys = [f"{camera}/{k}" for k in ("depth", "info", "mask")]
+            msgs = [probe.get(k) for k in keys]
+            if any(m is None for m in msgs) or len({m.header.stamp.nanosec for m in msgs}) != 1:
+                return None
+            return msgs
+
+        depth_msg, info_msg, mask_msg = probe.wait_for(frame, 60.0, "a synchronized frame")
+        assert depth_msg.encoding == "16UC1" and depth_msg.header.frame_id.endswith(
+            "_optical_frame")
+        k = camera_matrix_from_info(info_msg)
+        np.testing.assert_allclose(k, description.camera_matrix)
+        np.testing.assert_allclose(np.array(info_msg.p).reshape(3, 4)[:, :3], k)
+        points = transform_points(description.extrinsics.matrix,
+                                  back_project(depth_image_to_metres(depth_msg), k).reshape(-1, 3))
+        mask = image_to_array(mask_msg).ravel()
+        index, pose, top, _ = flat_box(probe, cell)
+        on_top = (mask == index + 1) & (np.abs(points[:, 2] - top) < 0.02)
+        assert on_top.sum() > 50
+        heights = points[on_top, 2]
+        assert abs(np.median(heights) - top) < 0.003, (np.median(heights), top)
+        inside = np.abs((points[on_top] - pose[:3, 3]) @ pose[:3, :2])
+        assert np.all(inside <= np.array(cell.objects[summary(probe)[
+            f"object_{index}"].split()[0]].size_m[:2]) / 2 + 0.006)
+
+
+def test_same_seed_same_scene_and_reset_changes_it(sim_bridge_factory):
+    scenes = []
+    for _ in range(2):
+        with sim_bridge_factory(object_count=6, seed=11, cameras_enabled=False) as (probe, _):
+            scenes.append((summary(probe), np.array([p[:3, 3] for p in object_poses(probe)])))
+            if len(scenes) == 2:
+                response = probe.call(probe.reset_client, Trigger.Request(), timeout_s=60.0)
+                assert response.success, response.message
+                probe.wait_for(lambda: summary(probe).get("seed") == "12", 30.0, "seed 12")
+                after = np.array([p[:3, 3] for p in object_poses(probe)])
+    (first_summary, first), (second_summary, second) = scenes
+    assert {k: v for k, v in first_summary.items() if k.startswith("object_")} == {
+        k: v for k, v in second_summary.items() if k.startswith("object_")}
+    np.testing.assert_allclose(first, second, atol=1e-4)
+    assert after.shape != first.shape or np.max(np.abs(after - first)) > 0.01
