@@ -1,0 +1,55 @@
+"""Depth noise, camera projection and scene sampling without ROS."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_bridge_node.camera_model import back_project, depth_buffer_to_metres, projection_matrix
+from sim_bridge_node.depth_noise import apply_depth_noise, depth_sigma_m, to_millimetres_u16
+from sim_bridge_node.scene import object_counts, sample_scene
+
+
+def test_depth_noise_grows_with_distance_squared_and_drops_edges(cell):
+    noise = cell.cameras["source_camera"].depth_noise
+    rng = np.random.default_rng(0)
+    depth = np.full((200, 200), 0.5)
+    depth[:, 100:] = 1.0  # a depth step down the middle
+    noisy = apply_depth_noise(depth, noise, rng)
+    near = noisy[:, 10:90][noisy[:, 10:90] > 0] - 0.5
+    far = noisy[:, 110:190][noisy[:, 110:190] > 0] - 1.0
+    assert np.std(far) / np.std(near) == pytest.approx(4.0, rel=0.1)
+    assert np.std(far) == pytest.approx(depth_sigma_m(np.array(1.0), noise), rel=0.1)
+    edge_dropout = np.mean(noisy[:, 99:101] == 0)
+    assert edge_dropout == pytest.approx(noise.edge_dropout_probability, abs=0.08)
+    mm = to_millimetres_u16(np.array([0.1, 0.5, 9.0]), 0.2, 3.0)
+    assert mm.tolist() == [0, 500, 0]
+
+
+def test_projection_matrix_puts_points_where_the_pinhole_model_does(cell):
+    camera = cell.cameras["source_camera"]
+    projection = np.array(projection_matrix(camera, 0.05, 5.0)).reshape(4, 4).T
+    k = camera.camera_matrix
+    point_optical = np.array([0.1, -0.05, 0.8])
+    u = k[0, 0] * point_optical[0] / point_optical[2] + k[0, 2]
+    v = k[1, 1] * point_optical[1] / point_optical[2] + k[1, 2]
+    gl = projection @ np.array([point_optical[0], -point_optical[1], -point_optical[2], 1.0])
+    ndc = gl[:3] / gl[3]
+    assert (ndc[0] + 1) / 2 * camera.width_px - 0.5 == pytest.approx(u)
+    assert (1 - ndc[1]) / 2 * camera.height_px - 0.5 == pytest.approx(v)
+    # The depth buffer value of this point converts back to its z.
+    buffer = (ndc[2] + 1) / 2
+    assert depth_buffer_to_metres(np.array(buffer), 0.05, 5.0) == pytest.approx(0.8)
+    points = back_project(np.array([[0.8]]), k)
+    assert np.isfinite(points).all()
+
+
+def test_scene_is_a_function_of_the_seed(cell):
+    first, again, other = (sample_scene(cell, s, 12) for s in (4, 4, 5))
+    assert first == again
+    assert first != other
+    assert sum(object_counts(cell.default_mix, 20).values()) == 20
+    for name, pose in first.bins.items():
+        nominal = cell.bins[name].nominal
+        assert np.all(np.abs(np.subtract(pose.center_xy_m, nominal.center_xy_m))
+                      <= np.array(cell.bins[name].randomize_center_xy_m) + 1e-12)
