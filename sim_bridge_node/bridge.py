@@ -26,10 +26,6 @@ from sim_bridge_node.scene import SceneSpec, sample_scene
 from sim_bridge_node.suction import HoldEnd, SuctionGripper
 from sim_bridge_node.world import SimWorld
 
-# The simulated drives can go a little faster than the validated limit, so tracking lag can be
-# recovered; validation (not the servo) is what keeps commands within the limits.
-SERVO_VELOCITY_HEADROOM = 1.2
-
 
 class RenderTimeout(CellError):
     pass
@@ -126,8 +122,7 @@ class SimBridge:
 
     def step(self) -> None:
         positions, velocities = self.controller.setpoint(self.time_s + self.time_step_s)
-        self.world.command_joints(positions, velocities,
-                                  self.limits.velocity_rad_s * SERVO_VELOCITY_HEADROOM)
+        self.world.command_joints(positions, velocities)
         self.world.step()
         self.time_s += self.time_step_s
         ended = self.suction.update(self.time_s, self.time_step_s)

@@ -124,7 +124,7 @@ class SimWorld:
         client.resetSimulation()
         client.setGravity(0.0, 0.0, -GRAVITY_M_S2)
         client.setTimeStep(time_step_s)
-        client.setPhysicsEngineParameter(numSolverIterations=50)
+        client.setPhysicsEngineParameter(numSolverIterations=30)
         table = cell.table
         half = (table.size_m[0] / 2, table.size_m[1] / 2, table.size_m[2] / 2)
         self.table_id = client.createMultiBody(
@@ -200,14 +200,14 @@ class SimWorld:
         for j, q in zip(self.arm.joint_indices, positions_rad, strict=True):
             self.client.resetJointState(self.arm.body_id, j, float(q))
 
-    def command_joints(self, positions_rad, velocities_rad_s, max_velocity_rad_s) -> None:
+    def command_joints(self, positions_rad, velocities_rad_s) -> None:
         """Joint position servo toward the setpoint, with velocity feed-forward."""
-        for k, j in enumerate(self.arm.joint_indices):
-            self.client.setJointMotorControl2(
-                self.arm.body_id, j, pybullet.POSITION_CONTROL,
-                targetPosition=float(positions_rad[k]), targetVelocity=float(velocities_rad_s[k]),
-                positionGain=0.6, velocityGain=1.0, force=500.0,
-                maxVelocity=float(max_velocity_rad_s[k]))
+        count = len(self.arm.joint_indices)
+        self.client.setJointMotorControlArray(
+            self.arm.body_id, self.arm.joint_indices, pybullet.POSITION_CONTROL,
+            targetPositions=[float(v) for v in positions_rad],
+            targetVelocities=[float(v) for v in velocities_rad_s],
+            positionGains=[0.6] * count, velocityGains=[1.0] * count, forces=[500.0] * count)
 
     def tool_pose_world(self) -> np.ndarray:
         state = self.client.getLinkState(self.arm.body_id, self.arm.tool_link_index,
