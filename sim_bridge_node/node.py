@@ -19,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Bool
@@ -45,6 +45,8 @@ from sim_bridge_node.ground_truth import location_counts
 from sim_bridge_node.joint_trajectory import TrajectoryRejected
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 RESET_TIMEOUT_S = 60.0
 VACUUM_PERIOD_S = 0.05
@@ -70,6 +72,7 @@ class SimBridgeNode(Node):
         self._objects_pub = self.create_publisher(PoseArray, "sim/objects", RELIABLE_10)
         self._summary_pub = self.create_publisher(DiagnosticStatus, "sim/scene_summary",
                                                   RELIABLE_10)
+        self._initial_pub = self.create_publisher(PoseArray, "sim/initial_objects", LATCHED)
         self._camera_pubs = {}
         if self.config.cameras_enabled:
             for name in self.cell.cameras:
@@ -93,6 +96,7 @@ class SimBridgeNode(Node):
         self._camera_stamps = {name: collections.deque(maxlen=20) for name in self.cell.cameras}
         self._last_vacuum = None
         self.fatal_error: Exception | None = None
+        self._publish_initial_scene()
         self._thread = threading.Thread(target=self._sim_loop, name="sim_loop", daemon=True)
         self._thread.start()
         self.get_logger().info(
@@ -139,6 +143,7 @@ class SimBridgeNode(Node):
         def reset():
             try:
                 done.set_result(self.bridge.reset())
+                self._publish_initial_scene()
             except Exception as error:  # noqa: BLE001 - reported to the caller; loop goes on
                 done.set_exception(error)
 
@@ -257,12 +262,19 @@ class SimBridgeNode(Node):
         mask_pub.publish(image_msg(frame.stamp_s, frame_id, frame.instance_mask, "16UC1"))
         self._camera_stamps[frame.camera_name].append(frame.stamp_s)
 
-    def _publish_ground_truth(self, now: float) -> None:
+    def _object_poses_msg(self, now: float) -> PoseArray:
         poses = PoseArray()
         poses.header.stamp = seconds_to_time(now)
         poses.header.frame_id = self.cell.world_frame
         poses.poses = [xyz_quat_to_pose_msg(p, q) for p, q in self.bridge.object_poses()]
-        self._objects_pub.publish(poses)
+        return poses
+
+    def _publish_initial_scene(self) -> None:
+        """The settled scene as built, before any step: latched, one message per scene."""
+        self._initial_pub.publish(self._object_poses_msg(self.bridge.time_s))
+
+    def _publish_ground_truth(self, now: float) -> None:
+        self._objects_pub.publish(self._object_poses_msg(now))
         locations = self.bridge.object_locations()
         counts = location_counts(locations, self.bridge.scene.bins)
         summary = DiagnosticStatus(

@@ -5,12 +5,14 @@ truth is read here to score the driver; no node of the cell reads it."""
 from __future__ import annotations
 
 import numpy as np
+from geometry_msgs.msg import PoseArray
 from std_srvs.srv import Trigger
-from test_suction import flat_box, object_poses, summary
+from test_suction import flat_box, summary
 
 from cell_core.msg_to_numpy import camera_matrix_from_info, depth_image_to_metres, image_to_array
 from cell_core.poses import transform_points
 from sim_bridge_node.camera_model import back_project
+from sim_bridge_node.node import LATCHED
 
 
 def test_depth_back_projection_matches_ground_truth_top_face(sim_bridge_factory, cell):
@@ -45,18 +47,29 @@ def test_depth_back_projection_matches_ground_truth_top_face(sim_bridge_factory,
             f"object_{index}"].split()[0]].size_m[:2]) / 2 + 0.006)
 
 
+def initial_positions(probe, previous_stamp=None):
+    def fresh():
+        msg = probe.get("initial")
+        return msg if msg is not None and msg.header.stamp != previous_stamp else None
+    msg = probe.wait_for(fresh, 30.0, "sim/initial_objects")
+    return msg.header.stamp, np.array([[p.position.x, p.position.y, p.position.z]
+                                       for p in msg.poses])
+
+
 def test_same_seed_same_scene_and_reset_changes_it(sim_bridge_factory):
     scenes = []
     for _ in range(2):
         with sim_bridge_factory(object_count=6, seed=11, cameras_enabled=False) as (probe, _):
-            scenes.append((summary(probe), np.array([p[:3, 3] for p in object_poses(probe)])))
+            probe.subscribe(PoseArray, "sim/initial_objects", "initial", LATCHED)
+            stamp, positions = initial_positions(probe)
+            scenes.append((summary(probe), positions))
             if len(scenes) == 2:
                 response = probe.call(probe.reset_client, Trigger.Request(), timeout_s=60.0)
                 assert response.success, response.message
                 probe.wait_for(lambda: summary(probe).get("seed") == "12", 30.0, "seed 12")
-                after = np.array([p[:3, 3] for p in object_poses(probe)])
+                _, after = initial_positions(probe, stamp)
     (first_summary, first), (second_summary, second) = scenes
     assert {k: v for k, v in first_summary.items() if k.startswith("object_")} == {
         k: v for k, v in second_summary.items() if k.startswith("object_")}
-    np.testing.assert_allclose(first, second, atol=1e-4)
+    np.testing.assert_array_equal(first, second)  # bit-identical: same seed, same scene
     assert after.shape != first.shape or np.max(np.abs(after - first)) > 0.01
