@@ -130,6 +130,16 @@ class GraphProbe:
                       and self.estop_pub.get_subscription_count() > 0, timeout_s,
                       "the driver's subscriptions")
 
+    def wait_for_trajectory_path(self, timeout_s: float = 30.0) -> None:
+        """Discovery is matched on both sides only when the driver has taken a message from
+        us: send empty trajectories until one is rejected (``no_points``)."""
+        from trajectory_msgs.msg import JointTrajectory
+
+        def rejected():
+            self.trajectory_pub.publish(JointTrajectory())
+            return int(self.controller_status().get("rejected", "0")) > 0
+        self.wait_for(rejected, timeout_s, "the driver to take a trajectory", period_s=0.2)
+
     def call(self, client, request, timeout_s: float = 30.0):
         if not client.wait_for_service(timeout_sec=timeout_s):
             raise TimeoutError(f"service {client.srv_name} not available")

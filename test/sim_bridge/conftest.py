@@ -20,6 +20,7 @@ def running_sim_bridge(ros_context, domain_id: int, tmp_path, parameters: dict,
         try:
             try:
                 probe.wait_for_graph(timeout_s=60.0)
+                probe.wait_for_trajectory_path()
             except TimeoutError as error:
                 raise AssertionError(f"{error}; node log:\n{node.output()[-3000:]}") from error
             yield probe, node

@@ -40,9 +40,10 @@ def rejection_count(probe) -> int:
     return int(probe.controller_status().get("rejected", "0"))
 
 
-def execute(probe, arm, goal, fraction=0.5, duration_s=None, lead_s=2.0):
-    """Send a min-jerk move to ``goal`` stamped to start ``lead_s`` of sim time from now, so its
-    start is known exactly; return (commanded duration, measured duration, final positions).
+def execute(probe, arm, goal, fraction=0.5, duration_s=None, lead_s=8.0):
+    """Send a min-jerk move to ``goal`` stamped to start ``lead_s`` of sim time from now (the sim
+    runs ~10x real time here, so that is well after delivery), so its start is known exactly;
+    return (commanded duration, measured duration, final positions).
     Measured: from the stamp until the arm is at rest within 0.01 rad of the goal."""
     wait_until_still(probe)
     _, q0, _ = current(probe)
@@ -59,7 +60,10 @@ def execute(probe, arm, goal, fraction=0.5, duration_s=None, lead_s=2.0):
               and np.max(np.abs(state[2])) < 1e-3)
         return state if ok else None
 
-    arrival = probe.wait_for(at_rest_on_goal, 60.0, "arrival at the goal")
+    try:
+        arrival = probe.wait_for(at_rest_on_goal, 60.0, "arrival at the goal")
+    except TimeoutError as error:
+        raise AssertionError(f"{error}; controller: {probe.controller_status()}") from error
     moved = [s for s in probe.joint_states_since(start_s - 1.0)
              if np.max(np.abs(s[1] - q0)) > 2e-3]
     assert moved and moved[0][0] >= start_s - 0.01, "the arm moved before its stamped start"
