@@ -32,9 +32,6 @@ class MappingReader:
     def keys(self) -> list[str]:
         return [str(k) for k in self._data]
 
-    def has(self, key: str) -> bool:
-        return key in self._data
-
     def raw(self, key: str, default: object = ...) -> object:
         self._read.add(key)
         if key not in self._data:

@@ -178,6 +178,17 @@ def _check_spline(spline: BPoly, knots: np.ndarray, limits: JointLimits) -> None
                 "limit, including what the spline implies between points)")
 
 
+def _check_start(values: np.ndarray, current: np.ndarray, tolerance: float,
+                 limits: JointLimits, what: str, unit: str) -> None:
+    error = np.abs(values - current)
+    j = int(np.argmax(error))
+    if error[j] > tolerance:
+        raise TrajectoryRejected(
+            RejectionReason.START_MISMATCH,
+            f"{what} is {error[j]:.4f} {unit} from the current state of "
+            f"{limits.joint_names[j]} (tolerance {tolerance} {unit})")
+
+
 def validate_trajectory(command: TrajectoryCommand, limits: JointLimits,
                         current_positions: np.ndarray, current_velocities: np.ndarray,
                         now_s: float, start_tolerance_rad: float = 0.01,
@@ -210,21 +221,10 @@ def validate_trajectory(command: TrajectoryCommand, limits: JointLimits,
             f"stamped {command.stamp_s:.3f} s + {times[-1]:.3f} s ends before now "
             f"({now_s:.3f} s)")
     if times[0] == 0.0:
-        error = np.abs(positions[0] - current_positions)
-        velocity_error = np.abs(velocities[0] - current_velocities)
-        j = int(np.argmax(error))
-        if error[j] > start_tolerance_rad:
-            raise TrajectoryRejected(
-                RejectionReason.START_MISMATCH,
-                f"first point is {error[j]:.4f} rad from the current position of "
-                f"{limits.joint_names[j]} (tolerance {start_tolerance_rad} rad)")
-        j = int(np.argmax(velocity_error))
-        if velocity_error[j] > start_velocity_tolerance_rad_s:
-            raise TrajectoryRejected(
-                RejectionReason.START_MISMATCH,
-                f"first point velocity differs by {velocity_error[j]:.4f} rad/s from the current "
-                f"velocity of {limits.joint_names[j]} (tolerance "
-                f"{start_velocity_tolerance_rad_s} rad/s)")
+        _check_start(positions[0], current_positions, start_tolerance_rad, limits,
+                     "first point", "rad")
+        _check_start(velocities[0], current_velocities, start_velocity_tolerance_rad_s, limits,
+                     "first point velocity", "rad/s")
         # Start from the measured state so the setpoint never jumps.
         positions = positions.copy()
         positions[0] = current_positions
@@ -244,14 +244,9 @@ def validate_trajectory(command: TrajectoryCommand, limits: JointLimits,
     _check_spline(spline, times, limits)
     result = JointSpline(start_time_s=start_time_s, knot_times_s=times, spline=spline)
     if start_time_s < now_s:  # stamped in the past: it would start mid-way, so check there
-        positions_now, _ = result.sample(now_s)
-        error = np.abs(positions_now - current_positions)
-        j = int(np.argmax(error))
-        if error[j] > start_tolerance_rad:
-            raise TrajectoryRejected(
-                RejectionReason.START_MISMATCH,
-                f"stamped {now_s - start_time_s:.3f} s in the past, its setpoint now is "
-                f"{error[j]:.4f} rad from the current position of {limits.joint_names[j]}")
+        _check_start(result.sample(now_s)[0], current_positions, start_tolerance_rad, limits,
+                     f"stamped {now_s - start_time_s:.3f} s in the past, its setpoint now",
+                     "rad")
     return result
 
 

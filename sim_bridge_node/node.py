@@ -188,8 +188,6 @@ class SimBridgeNode(Node):
         while not self._stop.is_set() and self.context.ok():
             while not self._commands.empty():
                 self._commands.get_nowait()()
-                if bridge.time_s < sim_start:  # never: sim time is monotonic across resets
-                    sim_start = bridge.time_s
             bridge.step()
             step += 1
             now = bridge.time_s

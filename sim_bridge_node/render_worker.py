@@ -13,10 +13,13 @@ import multiprocessing
 from dataclasses import dataclass
 
 import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
 
 from cell_core.description import CellDescription
 from sim_bridge_node.camera_model import depth_buffer_to_metres, projection_matrix, view_matrix
 from sim_bridge_node.scene import SceneSpec
+from sim_bridge_node.world import SimWorld
 
 NEAR_M = 0.05
 FAR_M = 5.0
@@ -43,12 +46,6 @@ class Renderer:
     """Renders a scene from snapshots; used inside the worker process (and directly in tests)."""
 
     def __init__(self, cell: CellDescription, scene: SceneSpec):
-        import pybullet
-        from pybullet_utils.bullet_client import BulletClient
-
-        from sim_bridge_node.world import SimWorld
-
-        self._pybullet = pybullet
         self.cell = cell
         self.client = BulletClient(pybullet.DIRECT)
         self.world = SimWorld(self.client, cell, scene, visual_only=True)
@@ -72,7 +69,7 @@ class Renderer:
             view, projection = self._matrices[name]
             _, _, rgba, depth_buffer, segmentation = self.client.getCameraImage(
                 camera.width_px, camera.height_px, view, projection,
-                renderer=self._pybullet.ER_TINY_RENDERER, shadow=0)
+                renderer=pybullet.ER_TINY_RENDERER, shadow=0)
             rgba = np.asarray(rgba, dtype=np.uint8).reshape(camera.height_px, camera.width_px, 4)
             depth = depth_buffer_to_metres(
                 np.asarray(depth_buffer, dtype=np.float32).reshape(rgba.shape[:2]), NEAR_M, FAR_M)
@@ -122,13 +119,11 @@ class RenderWorker:
         self.busy = True
 
     def poll(self) -> list[RenderedFrame] | None:
-        """Frames of the snapshot in flight, if they are ready."""
-        if not self.busy or not self._connection.poll():
-            return None
-        self.busy = False
-        return self._connection.recv()
+        """Frames of the snapshot in flight, if they are ready now."""
+        return self.wait(0.0)
 
     def wait(self, timeout_s: float) -> list[RenderedFrame] | None:
+        """Frames of the snapshot in flight, waiting up to ``timeout_s`` for them."""
         if not self.busy or not self._connection.poll(timeout_s):
             return None
         self.busy = False

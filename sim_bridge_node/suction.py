@@ -44,7 +44,6 @@ class SealProbe:
 
     body_id: int | None
     rim_fraction: float
-    max_tilt_deg: float
 
 
 class SuctionGripper:
@@ -60,6 +59,7 @@ class SuctionGripper:
         self.last_hold_end: HoldEnd | None = None
         self.last_load_n = 0.0
         self._constraint: int | None = None
+        self._held_mass_kg = 0.0
         self._slip_at_s: float | None = None
         self._previous_velocity: np.ndarray | None = None
         self._acceleration = np.zeros(3)
@@ -89,17 +89,11 @@ class SuctionGripper:
         cos_limit = np.cos(np.radians(self.tool.seal_max_tilt_deg))
         bodies = [h[0] for h in hits if h[0] >= 0 and self.world.object_index(h[0]) is not None]
         if not bodies:
-            return SealProbe(None, 0.0, 90.0)
+            return SealProbe(None, 0.0)
         body = max(set(bodies), key=bodies.count)
-        good, worst_tilt = 0, 0.0
-        for hit in hits:
-            if hit[0] != body:
-                continue
-            cos_tilt = float(np.dot(-np.asarray(hit[4]), axis))
-            worst_tilt = max(worst_tilt, float(np.degrees(np.arccos(np.clip(cos_tilt, -1, 1)))))
-            if cos_tilt >= cos_limit:
-                good += 1
-        return SealProbe(body, good / RAY_COUNT, worst_tilt)
+        good = sum(1 for hit in hits
+                   if hit[0] == body and np.dot(-np.asarray(hit[4]), axis) >= cos_limit)
+        return SealProbe(body, good / RAY_COUNT)
 
     def update(self, now_s: float, dt_s: float) -> HoldEnd | None:
         """Advance one physics step; returns how a hold ended during it, if one did."""
@@ -129,6 +123,7 @@ class SuctionGripper:
             xyz.tolist(), (0, 0, 0), quat.tolist(), (0, 0, 0, 1))
         self.client.changeConstraint(self._constraint, maxForce=2000.0)
         self.held_body = body
+        self._held_mass_kg = self.client.getDynamicsInfo(body, -1)[0]
         self._previous_velocity = None
         self._acceleration = np.zeros(3)
         self._slip_at_s = None
@@ -146,7 +141,7 @@ class SuctionGripper:
 
     def _load_n(self, dt_s: float) -> float:
         body = self.held_body
-        mass = self.client.getDynamicsInfo(body, -1)[0]
+        mass = self._held_mass_kg
         velocity = np.array(self.client.getBaseVelocity(body)[0])
         if self._previous_velocity is not None:
             raw = (velocity - self._previous_velocity) / dt_s

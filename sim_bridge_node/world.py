@@ -28,9 +28,6 @@ class ArmBodies:
     body_id: int
     joint_indices: list  # pybullet joint index per described joint
     tool_link_index: int
-    cup_link_index: int
-    lower_rad: np.ndarray
-    upper_rad: np.ndarray
 
 
 def _link_index_by_name(client, body_id: int) -> dict:
@@ -103,12 +100,9 @@ def load_arm(client, arm: ArmDescription) -> ArmBodies:
                            flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
     index = _link_index_by_name(client, body)
     joint_indices = [index["joint:" + name] for name in arm.joint_names]
-    names = tool_link_names(arm)
-    lower = np.array([client.getJointInfo(body, j)[8] for j in joint_indices])
-    upper = np.array([client.getJointInfo(body, j)[9] for j in joint_indices])
     for j, q in zip(joint_indices, arm.home_positions_rad, strict=True):
         client.resetJointState(body, j, q)
-    return ArmBodies(body, joint_indices, index[names["tool"]], index[names["cup"]], lower, upper)
+    return ArmBodies(body, joint_indices, index[tool_link_names(arm)["tool"]])
 
 
 class SimWorld:
@@ -213,11 +207,6 @@ class SimWorld:
         state = self.client.getLinkState(self.arm.body_id, self.arm.tool_link_index,
                                          computeLinkVelocity=0, computeForwardKinematics=1)
         return matrix_from_xyz_quat(state[4], state[5])
-
-    def tool_velocity_world(self) -> tuple[np.ndarray, np.ndarray]:
-        state = self.client.getLinkState(self.arm.body_id, self.arm.tool_link_index,
-                                         computeLinkVelocity=1, computeForwardKinematics=1)
-        return np.array(state[6]), np.array(state[7])
 
     # --- objects ---------------------------------------------------------------------------
     def object_poses_world(self) -> list[tuple[np.ndarray, np.ndarray]]:

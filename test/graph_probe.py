@@ -33,7 +33,9 @@ class GraphProbe:
         self.latest: dict = {}
         self.diagnostics: list[DiagnosticArray] = []
         sub = self.node.create_subscription
-        sub(JointState, "joint_states", self._on_joint_state, QOS)
+        # Deep history: a busy test process must not drop joint states it times motions by.
+        sub(JointState, "joint_states", self._on_joint_state,
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         sub(DiagnosticArray, "/diagnostics", self._on_diagnostics, QOS)
         sub(Bool, "gripper/vacuum", lambda m: self._keep("vacuum", m), QOS)
         sub(PoseArray, "sim/objects", lambda m: self._keep("objects", m), QOS)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from driving import execute
 from motion import TestKinematics
 from scipy.spatial.transform import Rotation
 from std_srvs.srv import SetBool
@@ -44,8 +45,6 @@ def flat_box(probe, cell):
 
 
 def go(probe, arm, goal, fraction=0.3):
-    from test_trajectory_controller import execute
-
     return execute(probe, arm, np.asarray(goal), fraction=fraction)
 
 

@@ -7,12 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from driving import current, execute, rejection_count, wait_until_still
 from motion import move_msg
 from std_msgs.msg import Bool
 
 from cell_core.numpy_to_msg import joint_trajectory_msg, seconds_to_time
-
-SETTLE_TOLERANCE_RAD = 0.01
 
 
 @pytest.fixture(scope="module")
@@ -23,52 +22,6 @@ def sim(request, ros_context, domain_id, tmp_path_factory, cell):
     with running_sim_bridge(ros_context, domain_id, tmp_path_factory.mktemp("sim"),
                             {"cameras_enabled": False, "object_count": 2}) as (probe, node):
         yield probe, node, cell.arm
-
-
-def current(probe):
-    return probe.last_joint_state()
-
-
-def wait_until_still(probe, timeout_s=30.0):
-    def still():
-        state = probe.last_joint_state()
-        return state is not None and np.max(np.abs(state[2])) < 1e-3
-    probe.wait_for(still, timeout_s, "the arm at rest")
-
-
-def rejection_count(probe) -> int:
-    return int(probe.controller_status().get("rejected", "0"))
-
-
-def execute(probe, arm, goal, fraction=0.5, duration_s=None, lead_s=8.0):
-    """Send a min-jerk move to ``goal`` stamped to start ``lead_s`` of sim time from now (the sim
-    runs ~10x real time here, so that is well after delivery), so its start is known exactly;
-    return (commanded duration, measured duration, final positions).
-    Measured: from the stamp until the arm is at rest within 0.01 rad of the goal."""
-    wait_until_still(probe)
-    _, q0, _ = current(probe)
-    msg, duration_s = move_msg(arm, q0, goal, fraction, duration_s)
-    start_s = probe.clock_s + lead_s
-    msg.header.stamp = seconds_to_time(start_s)
-    probe.trajectory_pub.publish(msg)
-
-    def at_rest_on_goal():
-        state = probe.last_joint_state()
-        if state[0] <= start_s:
-            return None
-        ok = (np.max(np.abs(state[1] - goal)) < SETTLE_TOLERANCE_RAD
-              and np.max(np.abs(state[2])) < 1e-3)
-        return state if ok else None
-
-    try:
-        arrival = probe.wait_for(at_rest_on_goal, 60.0, "arrival at the goal")
-    except TimeoutError as error:
-        raise AssertionError(f"{error}; controller: {probe.controller_status()}") from error
-    moved = [s for s in probe.joint_states_since(start_s - 1.0)
-             if np.max(np.abs(s[1] - q0)) > 2e-3]
-    assert moved and moved[0][0] >= start_s - 0.01, "the arm moved before its stamped start"
-    wait_until_still(probe)
-    return duration_s, arrival[0] - start_s, current(probe)[1]
 
 
 def test_valid_trajectory_executes_on_time_and_on_target(sim):
