@@ -37,18 +37,17 @@ def execute(probe, arm, goal, fraction=0.5, duration_s=None, lead_s=8.0):
     msg.header.stamp = seconds_to_time(start_s)
     probe.trajectory_pub.publish(msg)
 
-    def at_rest_on_goal():
-        state = probe.last_joint_state()
-        if state[0] <= start_s:
-            return None
-        ok = (np.max(np.abs(state[1] - goal)) < SETTLE_TOLERANCE_RAD
-              and np.max(np.abs(state[2])) < 1e-3)
-        return state if ok else None
+    def on_goal(state) -> bool:
+        return (state[0] > start_s and np.max(np.abs(state[1] - goal)) < SETTLE_TOLERANCE_RAD
+                and np.max(np.abs(state[2])) < 1e-3)
 
     try:
-        arrival = probe.wait_for(at_rest_on_goal, 60.0, "arrival at the goal")
+        probe.wait_for(lambda: on_goal(probe.last_joint_state()), 60.0, "arrival at the goal")
     except TimeoutError as error:
         raise AssertionError(f"{error}; controller: {probe.controller_status()}") from error
+    # The poll above sees the latest state only (10 ms of wall time is ~0.1 s of sim time when
+    # running as fast as possible): time the arrival from the full joint-state history instead.
+    arrival = next(s for s in probe.joint_states_since(start_s) if on_goal(s))
     moved = [s for s in probe.joint_states_since(start_s - 1.0)
              if np.max(np.abs(s[1] - q0)) > 2e-3]
     assert moved and moved[0][0] >= start_s - 0.01, "the arm moved before its stamped start"
