@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args(argv)
 
-    domain_id = random.SystemRandom().randint(101, 160)
+    domain_id = random.SystemRandom().randint(1, 101)  # 0-101: clear of ephemeral ports
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     import rclpy
