@@ -23,6 +23,7 @@ import numpy as np
 from scipy.interpolate import BPoly
 
 from cell_core.errors import CellError
+from cell_core.hermite import hermite_spline
 from cell_core.trajectory_command import TrajectoryCommand
 
 SAMPLES_PER_SEGMENT = 24
@@ -239,8 +240,7 @@ def validate_trajectory(command: TrajectoryCommand, limits: JointLimits,
         positions = np.vstack([positions, positions])
         velocities = np.zeros((2, len(order)))
         accelerations = None
-    derivatives = [positions, velocities] + ([accelerations] if accelerations is not None else [])
-    spline = BPoly.from_derivatives(times, np.stack(derivatives, axis=1))
+    spline = hermite_spline(times, positions, velocities, accelerations)
     _check_spline(spline, times, limits)
     result = JointSpline(start_time_s=start_time_s, knot_times_s=times, spline=spline)
     if start_time_s < now_s:  # stamped in the past: it would start mid-way, so check there

@@ -1,0 +1,98 @@
+"""The one module that talks to OMPL (PyPI ``ompl`` 2.x, nanobind bindings).
+
+Joint-space planning between two configurations: RRT* (asymptotically optimal, path length
+objective) for the precomputed motions, RRTConnect for fast online queries; both followed by
+OMPL's own path simplifier (shortcutting and B-spline smoothing that keep validity). States come
+from ``space.allocState()``; the validity checker is a plain callable.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import ompl.base as ob
+import ompl.geometric as og
+import ompl.util as ou
+
+from cell_core.errors import CellError
+
+ou.setLogLevel(ou.LogLevel.LOG_WARN)
+# OMPL takes one process-wide seed, before its first random draw: runs repeat exactly.
+ou.RNG.setSeed(1)
+
+ALGORITHMS = ("rrt_star", "rrt_connect")
+
+
+class NoPathFound(CellError):
+    def __init__(self, reason: str, planning_time_s: float):
+        self.reason = reason
+        self.planning_time_s = planning_time_s
+        super().__init__(reason)
+
+
+@dataclass(frozen=True)
+class JointPath:
+    waypoints_rad: np.ndarray  # (N, dof), first = start, last = goal
+    algorithm: str
+    planning_time_s: float
+    length_rad: float  # sum of Euclidean joint-space segment lengths
+
+
+def path_length_rad(waypoints_rad: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(waypoints_rad, axis=0), axis=1)))
+
+
+def plan_joint_path(start_rad, goal_rad, lower_rad, upper_rad, is_valid, algorithm: str,
+                    time_budget_s: float, resolution_rad: float = 0.01,
+                    simplify_budget_s: float = 0.5, rrt_range_rad: float = 0.0) -> JointPath:
+    """A collision-free joint path from start to goal, or ``NoPathFound`` with the reason.
+
+    ``resolution_rad`` is the largest joint-space step between checked states on an edge.
+    RRT* uses the whole ``time_budget_s`` to improve the path; RRTConnect returns its first.
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; one of {ALGORITHMS}")
+    started = time.perf_counter()
+    dof = len(start_rad)
+    space = ob.RealVectorStateSpace(dof)
+    bounds = ob.RealVectorBounds(dof)
+    for j in range(dof):
+        bounds.setLow(j, float(lower_rad[j]))
+        bounds.setHigh(j, float(upper_rad[j]))
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+    setup.setStateValidityChecker(lambda state: bool(is_valid([state[j] for j in range(dof)])))
+    information = setup.getSpaceInformation()
+    information.setStateValidityCheckingResolution(resolution_rad / space.getMaximumExtent())
+    start, goal = space.allocState(), space.allocState()
+    for j in range(dof):
+        start[j] = float(start_rad[j])
+        goal[j] = float(goal_rad[j])
+    setup.setStartAndGoalStates(start, goal)
+    if algorithm == "rrt_star":
+        planner = og.RRTstar(information)
+        setup.setOptimizationObjective(ob.PathLengthOptimizationObjective(information))
+    else:
+        planner = og.RRTConnect(information)
+    if rrt_range_rad > 0:
+        planner.setRange(rrt_range_rad)
+    setup.setPlanner(planner)
+    solved = setup.solve(time_budget_s)
+    if not solved or not setup.haveExactSolutionPath():
+        raise NoPathFound(
+            f"{algorithm} found no collision-free path in {time_budget_s:.2f} s "
+            f"(status: {solved})", time.perf_counter() - started)
+    if simplify_budget_s > 0:
+        setup.simplifySolution(simplify_budget_s)
+    path = setup.getSolutionPath()
+    waypoints = np.array([[path.getState(i)[j] for j in range(dof)]
+                          for i in range(path.getStateCount())])
+    waypoints[0], waypoints[-1] = np.asarray(start_rad), np.asarray(goal_rad)
+    if not all(math.isfinite(v) for v in waypoints.ravel()):
+        raise NoPathFound(f"{algorithm} returned a non-finite path",
+                          time.perf_counter() - started)
+    return JointPath(waypoints, algorithm, time.perf_counter() - started,
+                     path_length_rad(waypoints))

@@ -1,0 +1,277 @@
+"""The motion planner behind planner_node: requests in, checked trajectories or reasons out.
+
+No rclpy here. ``MotionPlanner`` owns one ``PlanningScene`` and answers three kinds of request:
+
+- a joint goal whose start and goal are named configurations with a precomputed motion: looked
+  up (the warehouse pipeline's replayed RRT* motions);
+- any other joint goal: planned online with RRTConnect within a time budget, simplified and
+  time-parameterized;
+- straight tool lines through Cartesian waypoints (descend, lift, lower, retreat).
+
+Every trajectory passes one final check before it is returned — joint limits, velocity and
+acceleration limits on the spline the driver will execute, and collisions at a fine joint step —
+so the planner never returns a trajectory that breaks a limit or collides. Every failure is a
+``PlanningFailed`` with a reason a person can act on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cell_core.description import BinPose, CellDescription
+from cell_core.errors import CellError
+from planner_node.cartesian import straight_line_path
+from planner_node.motion_library import LibrarySettings, MotionLibrary, build_library
+from planner_node.ompl_adapter import NoPathFound, plan_joint_path
+from planner_node.planning_scene import AttachedBody, PlanningScene
+from planner_node.time_parameterization import (
+    TimedTrajectory,
+    TimingFailed,
+    densify,
+    time_optimal,
+)
+
+ENVELOPE = "envelope"
+NOTHING = "none"
+
+
+class PlanningFailed(CellError):
+    def __init__(self, reason: str, planning_time_s: float = 0.0, fraction: float = 0.0):
+        self.reason = reason
+        self.planning_time_s = planning_time_s
+        self.fraction = fraction
+        super().__init__(reason)
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    online_budget_s: float = 1.0
+    collision_padding_m: float = 0.01  # clearance kept by planned motions [m]
+    check_step_rad: float = 0.008  # final collision check step (~1 cm at the tool) [rad]
+    cartesian_step_m: float = 0.005
+    cartesian_step_rad: float = 0.02
+    cartesian_max_joint_step_rad: float = 0.1
+    cartesian_padding_m: float = 0.003
+    sample_period_s: float = 0.02
+    library: LibrarySettings = field(default_factory=lambda: LibrarySettings(
+        grid_points_per_bin=5, clearance_m=0.03, rrt_star_budget_s=1.5, simplify_budget_s=0.5,
+        resolution_rad=0.01, padding_m=0.01))
+
+
+@dataclass(frozen=True)
+class JointRequest:
+    joint_names: tuple[str, ...]
+    start_rad: np.ndarray
+    goal_rad: np.ndarray
+    held: str = NOTHING  # none, envelope or a catalogue object name
+    budget_s: float | None = None
+
+
+@dataclass(frozen=True)
+class CartesianRequest:
+    joint_names: tuple[str, ...]
+    start_rad: np.ndarray
+    waypoints_world: tuple[np.ndarray, ...]  # tool poses T_world_tool
+    held: str = NOTHING
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    trajectory: TimedTrajectory
+    source: str  # "precomputed", "online" or "cartesian"
+    planning_time_s: float
+    path_length_rad: float
+    start_name: str = ""
+    goal_name: str = ""
+
+
+class MotionPlanner:
+    def __init__(self, cell: CellDescription, settings: PlannerSettings = PlannerSettings(),
+                 bin_poses: dict[str, BinPose] | None = None):
+        self.cell = cell
+        self.arm = cell.arm
+        self.settings = settings
+        self.scene = PlanningScene(cell, bin_poses, settings.collision_padding_m)
+        self.velocity_limits = np.array(self.arm.velocity_limits_rad_s)
+        self.acceleration_limits = np.array(self.arm.acceleration_limits_rad_s2)
+        self.library: MotionLibrary | None = None
+
+    def close(self) -> None:
+        self.scene.close()
+
+    # --- library ------------------------------------------------------------------------------
+    def prepare_library(self, cache_dir: str, log=print) -> MotionLibrary:
+        self.library = build_library(
+            self.scene, self.settings.library, cache_dir, self.velocity_limits,
+            self.acceleration_limits, self._check_trajectory, log)
+        return self.library
+
+    # --- requests -----------------------------------------------------------------------------
+    def _order(self, joint_names, values, what: str) -> np.ndarray:
+        names = tuple(joint_names)
+        if sorted(names) != sorted(self.arm.joint_names) or len(set(names)) != len(names):
+            raise PlanningFailed(f"joint_names {list(names)} are not the arm's joints "
+                                 f"{list(self.arm.joint_names)}")
+        values = np.asarray(values, dtype=float)
+        if values.shape != (len(names),):
+            raise PlanningFailed(f"{what} has {values.size} values for {len(names)} joints")
+        if not np.all(np.isfinite(values)):
+            raise PlanningFailed(f"{what} contains NaN or Inf: {values.tolist()}")
+        return values[[names.index(n) for n in self.arm.joint_names]]
+
+    def _attached(self, held: str) -> AttachedBody | None:
+        if held in ("", NOTHING):
+            return None
+        if held == ENVELOPE:
+            return AttachedBody.envelope_of(self.cell.objects.values())
+        model = self.cell.objects.get(held)
+        if model is None:
+            raise PlanningFailed(f"held object {held!r} is not 'none', 'envelope' or one of "
+                                 f"the catalogue: {', '.join(self.cell.objects)}")
+        return AttachedBody.of_model(model)
+
+    def _check_configuration(self, q: np.ndarray, what: str, padding_m: float) -> None:
+        scene = self.scene
+        outside = np.flatnonzero((q < scene.lower_rad) | (q > scene.upper_rad))
+        if outside.size:
+            j = int(outside[0])
+            raise PlanningFailed(
+                f"{what}: {self.arm.joint_names[j]} = {q[j]:.4f} rad is outside its limits "
+                f"[{scene.lower_rad[j]:.4f}, {scene.upper_rad[j]:.4f}]")
+        collisions = scene.collisions(q, padding_m)
+        if collisions:
+            raise PlanningFailed(f"{what} is in collision: {collisions[0]}")
+
+    def _check_trajectory(self, trajectory: TimedTrajectory, attached: AttachedBody | None,
+                          padding_m: float = 0.0) -> None:
+        """The final check every returned trajectory passes (see the module docstring)."""
+        scene = self.scene
+        spline = trajectory.spline()
+        times = trajectory.times_s
+        fractions = np.linspace(0.0, 1.0, 25)
+        samples = (times[:-1, None] + np.diff(times)[:, None] * fractions[None, :]).ravel()
+        velocity = np.max(np.abs(spline.derivative(1)(samples)) / self.velocity_limits)
+        acceleration = np.max(np.abs(spline.derivative(2)(samples)) / self.acceleration_limits)
+        if velocity > 1.0 + 1e-9 or acceleration > 1.0 + 1e-9:
+            raise TimingFailed(f"trajectory reaches {100 * velocity:.1f} % of the velocity and "
+                               f"{100 * acceleration:.1f} % of the acceleration limits")
+        previous = scene.attached
+        scene.attach(attached)
+        try:
+            for index, q in enumerate(trajectory.dense_positions(self.settings.check_step_rad)):
+                if not scene.within_limits(q):
+                    raise PlanningFailed(f"trajectory sample {index} leaves the joint limits")
+                collisions = scene.collisions(q, padding_m, first_only=True)
+                if collisions:
+                    raise PlanningFailed(f"trajectory sample {index} collides: {collisions[0]}")
+        finally:
+            scene.attach(previous)
+
+    def plan_joint(self, request: JointRequest) -> PlanResult:
+        started = time.perf_counter()
+        try:
+            return self._plan_joint(request, started)
+        except (NoPathFound, TimingFailed, PlanningFailed) as error:
+            raise PlanningFailed(getattr(error, "reason", str(error)),
+                                 time.perf_counter() - started) from error
+
+    def _plan_joint(self, request: JointRequest, started: float) -> PlanResult:
+        start = self._order(request.joint_names, request.start_rad, "start")
+        goal = self._order(request.joint_names, request.goal_rad, "goal")
+        attached = self._attached(request.held)
+        if self.library is not None:
+            start_name = self.library.name_of(start)
+            goal_name = self.library.name_of(goal)
+            motion = self.library.motion(start_name, goal_name) if start_name and goal_name \
+                else None
+            if motion is not None and (motion.carries_objects or attached is None):
+                return PlanResult(motion.trajectory, "precomputed",
+                                  time.perf_counter() - started, motion.path_length_rad,
+                                  start_name, goal_name)
+        previous = self.scene.attached
+        self.scene.attach(attached)
+        try:
+            padding = self.settings.collision_padding_m
+            self._check_configuration(start, "the start configuration", 0.0)
+            self._check_configuration(goal, "the goal configuration", padding)
+            budget = request.budget_s if request.budget_s is not None \
+                else self.settings.online_budget_s
+            if not math.isfinite(budget) or budget <= 0:
+                raise PlanningFailed(f"planning budget {budget} s is not a positive number")
+            path = plan_joint_path(
+                start, goal, self.scene.lower_rad, self.scene.upper_rad,
+                lambda q: self.scene.is_valid(q) or self._near_start(q, start), "rrt_connect",
+                budget, self.settings.library.resolution_rad, simplify_budget_s=0.2)
+            trajectory = self._timed(path.waypoints_rad, attached)
+        finally:
+            self.scene.attach(previous)
+        return PlanResult(trajectory, "online", time.perf_counter() - started, path.length_rad)
+
+    def _near_start(self, q, start: np.ndarray) -> bool:
+        """A start inside the padding (after a descend, say) may leave it: states within
+        0.05 rad of the start only need to be collision-free, not padded."""
+        q = np.asarray(q)
+        return bool(np.max(np.abs(q - start)) < 0.05 and self.scene.is_valid(q, 0.0))
+
+    def _timed(self, waypoints: np.ndarray, attached: AttachedBody | None,
+               padding_m: float = 0.0) -> TimedTrajectory:
+        last_error = None
+        for step_rad in (0.1, 0.03, 0.01):
+            trajectory = time_optimal(densify(waypoints, step_rad), self.velocity_limits,
+                                      self.acceleration_limits, self.settings.sample_period_s)
+            try:
+                self._check_trajectory(trajectory, attached, padding_m)
+            except PlanningFailed as error:
+                last_error = error
+                continue
+            return trajectory
+        raise PlanningFailed(f"the timed path fails its final check: {last_error.reason}")
+
+    def plan_cartesian(self, request: CartesianRequest) -> PlanResult:
+        started = time.perf_counter()
+        try:
+            return self._plan_cartesian(request, started)
+        except (TimingFailed, PlanningFailed) as error:
+            raise PlanningFailed(getattr(error, "reason", str(error)),
+                                 time.perf_counter() - started,
+                                 getattr(error, "fraction", 0.0)) from error
+
+    def _plan_cartesian(self, request: CartesianRequest, started: float) -> PlanResult:
+        start = self._order(request.joint_names, request.start_rad, "start")
+        if not request.waypoints_world:
+            raise PlanningFailed("a Cartesian request needs at least one waypoint")
+        for index, pose in enumerate(request.waypoints_world):
+            pose = np.asarray(pose, dtype=float)
+            if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+                raise PlanningFailed(f"waypoint {index} is not a finite pose")
+            rotation = pose[:3, :3]
+            if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6):
+                raise PlanningFailed(f"waypoint {index} has a non-unit orientation quaternion")
+        attached = self._attached(request.held)
+        previous = self.scene.attached
+        self.scene.attach(attached)
+        try:
+            padding = self.settings.cartesian_padding_m
+            self._check_configuration(start, "the start configuration", 0.0)
+            original_padding = self.scene.padding_m
+            self.scene.padding_m = padding
+            try:
+                line = straight_line_path(
+                    self.scene, start, list(request.waypoints_world),
+                    self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
+                    self.settings.cartesian_max_joint_step_rad)
+            finally:
+                self.scene.padding_m = original_padding
+            if line.fraction < 1.0:
+                raise PlanningFailed(
+                    f"Cartesian path achieved {100 * line.fraction:.1f} % of the line: "
+                    f"{line.stop_reason}", fraction=line.fraction)
+            trajectory = self._timed(line.positions_rad, attached)
+        finally:
+            self.scene.attach(previous)
+        length = float(np.sum(np.linalg.norm(np.diff(line.positions_rad, axis=0), axis=1)))
+        return PlanResult(trajectory, "cartesian", time.perf_counter() - started, length)

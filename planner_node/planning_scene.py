@@ -1,0 +1,228 @@
+"""The planner's collision world: a PyBullet DIRECT client of its own, never the simulator's.
+
+It holds the arm with its tool (the simulator's URDF), the table, both bins (from the cell
+description or from the bin poses perception measured) and, optionally, a body attached to the
+tool: the held object, or the worst-case envelope of the catalogue. A configuration is valid
+when it is inside the joint limits and no checked pair of bodies is closer than ``padding_m``.
+
+Self-collision pairs follow MoveIt's allowed-collision-matrix practice (its setup assistant's
+reasons): links adjacent in the kinematic tree, links touching at the home configuration
+("default") and links that never come near each other over many random configurations ("never")
+are not checked; the arm's base is mounted on the table, so that pair is not checked either.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from cell_core.cell_bodies import create_bin, create_table, link_index_by_name, load_arm
+from cell_core.description import BinPose, CellDescription, ObjectModel
+from cell_core.kinematics import ArmKinematics
+from cell_core.poses import xyz_quat_from_matrix
+from cell_core.robot_model import tool_link_names
+
+BASE_LINK = -1
+NEVER_SAMPLES = 3000  # random configurations for the "never in collision" test
+NEVER_MARGIN_M = 0.03  # a pair this close in any sample stays checked
+
+
+@dataclass(frozen=True)
+class AttachedBody:
+    """A cylinder hanging from the tool along its +z axis (the cup's approach direction),
+    symmetric about the axis so any grasp yaw is covered."""
+
+    name: str
+    radius_m: float
+    length_m: float
+
+    @classmethod
+    def envelope_of(cls, objects, grasp_offset_m: float = 0.02) -> AttachedBody:
+        """Worst case over ``objects`` held by any face: radius the largest half face
+        diagonal plus how far off the face centre a grasp may be, length the largest extent."""
+        radius, length = 0.0, 0.0
+        for model in objects:
+            a, b, c = model.size_m
+            if model.shape == "cylinder":
+                faces = [(a, a), (a, c)]
+            else:
+                faces = [(a, b), (a, c), (b, c)]
+            radius = max(radius, max(float(np.hypot(u, v)) / 2 for u, v in faces))
+            length = max(length, model.max_extent_m)
+        return cls("envelope", radius + grasp_offset_m, length)
+
+    @classmethod
+    def of_model(cls, model: ObjectModel, grasp_offset_m: float = 0.02) -> AttachedBody:
+        body = cls.envelope_of([model], grasp_offset_m)
+        return cls(model.name, body.radius_m, body.length_m)
+
+
+@dataclass(frozen=True)
+class Collision:
+    body_a: str
+    body_b: str
+    distance_m: float  # negative: penetration
+
+    def __str__(self) -> str:
+        return f"{self.body_a} - {self.body_b} ({1000 * self.distance_m:.1f} mm)"
+
+
+class PlanningScene:
+    """Collision queries for one arm. Not thread-safe: one scene per planning thread."""
+
+    def __init__(self, cell: CellDescription, bin_poses: dict[str, BinPose] | None = None,
+                 padding_m: float = 0.01):
+        self.cell = cell
+        self.arm = cell.arm
+        self.padding_m = padding_m
+        self.kinematics = ArmKinematics(self.arm)
+        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        bodies = load_arm(self.client, self.arm)
+        self._arm_id = bodies.body_id
+        self._joint_indices = bodies.joint_indices
+        self.lower_rad, self.upper_rad = self._joint_limits()
+        self._link_names = {BASE_LINK: self.arm.base_link}
+        for index in range(self.client.getNumJoints(self._arm_id)):
+            self._link_names[index] = self.client.getJointInfo(self._arm_id, index)[12].decode()
+        tool_links = tool_link_names(self.arm)
+        by_name = link_index_by_name(self.client, self._arm_id)
+        self._tool_links = {by_name[tool_links["extrusion"]], by_name[tool_links["cup"]],
+                            by_name[tool_links["tool"]]}
+        self._obstacles = {"table": create_table(self.client, cell.table)}
+        self.bin_poses = dict(bin_poses or {n: b.nominal for n, b in cell.bins.items()})
+        for name, pose in self.bin_poses.items():
+            description = cell.bins[name]
+            self._obstacles[f"{name}_bin"] = create_bin(
+                self.client, pose, description.wall_thickness_m, description.floor_thickness_m)
+        self.attached: AttachedBody | None = None
+        self._attached_id: int | None = None
+        self._self_pairs = self._checked_self_pairs()
+
+    def close(self) -> None:
+        self.client.disconnect()
+
+    # --- configuration -----------------------------------------------------------------------
+    def _joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        lower, upper = [], []
+        for index in self._joint_indices:
+            info = self.client.getJointInfo(self._arm_id, index)
+            lower.append(info[8])
+            upper.append(info[9])
+        return np.array(lower), np.array(upper)
+
+    def within_limits(self, positions_rad: np.ndarray) -> bool:
+        q = np.asarray(positions_rad)
+        return bool(np.all(q >= self.lower_rad) and np.all(q <= self.upper_rad))
+
+    def _set_positions(self, positions_rad) -> None:
+        for index, value in zip(self._joint_indices, positions_rad, strict=True):
+            self.client.resetJointState(self._arm_id, index, float(value))
+        if self._attached_id is not None:
+            tool = self.kinematics.tool_pose_world(positions_rad)
+            centre = tool.copy()
+            centre[:3, 3] = tool[:3, 3] + tool[:3, 2] * self.attached.length_m / 2
+            xyz, quat = xyz_quat_from_matrix(centre)
+            self.client.resetBasePositionAndOrientation(self._attached_id, xyz, quat)
+
+    def attach(self, body: AttachedBody | None) -> None:
+        """Hang ``body`` from the tool (None: nothing held). Cheap when it is unchanged."""
+        if body == self.attached:
+            return
+        if self._attached_id is not None:
+            self.client.removeBody(self._attached_id)
+            self._attached_id = None
+        self.attached = body
+        if body is not None:
+            shape = self.client.createCollisionShape(pybullet.GEOM_CYLINDER,
+                                                     radius=body.radius_m, height=body.length_m)
+            self._attached_id = self.client.createMultiBody(0.0, shape, -1, (0, 0, 5.0))
+
+    # --- queries ------------------------------------------------------------------------------
+    def _checked_self_pairs(self) -> list[tuple[int, int]]:
+        adjacent = set()
+        for index in range(self.client.getNumJoints(self._arm_id)):
+            parent = self.client.getJointInfo(self._arm_id, index)[16]
+            adjacent.add(frozenset((index, parent)))
+        # Tool links are one rigid body with link 7: never checked against each other.
+        for a, b in itertools.combinations(self._tool_links | {self._flange_index()}, 2):
+            adjacent.add(frozenset((a, b)))
+        self._set_positions(self.arm.home_positions_rad)
+        links = sorted(self._link_names)
+        candidates = []
+        for a, b in itertools.combinations(links, 2):
+            if frozenset((a, b)) in adjacent:
+                continue
+            if self.client.getClosestPoints(self._arm_id, self._arm_id, 0.0, a, b):
+                continue  # touching at home: by design (the ACM's "default" collisions)
+            candidates.append((a, b))
+        rng = np.random.default_rng(0)  # deterministic: the same matrix on every start
+        near = set()
+        for _ in range(NEVER_SAMPLES):
+            self._set_positions(rng.uniform(self.lower_rad, self.upper_rad))
+            for pair in candidates:
+                if pair not in near and self.client.getClosestPoints(
+                        self._arm_id, self._arm_id, NEVER_MARGIN_M, *pair):
+                    near.add(pair)
+        return [pair for pair in candidates if pair in near]
+
+    def _flange_index(self) -> int:
+        return link_index_by_name(self.client, self._arm_id)[self.arm.flange_link]
+
+    def collisions(self, positions_rad, padding_m: float | None = None,
+                   first_only: bool = False) -> list[Collision]:
+        """Pairs closer than the padding at ``positions_rad`` (joint limits not checked)."""
+        padding = self.padding_m if padding_m is None else padding_m
+        self._set_positions(positions_rad)
+        found: list[Collision] = []
+        client, arm = self.client, self._arm_id
+        for name, body in self._obstacles.items():
+            for point in client.getClosestPoints(arm, body, padding):
+                if point[3] == BASE_LINK and name == "table":
+                    continue  # the arm is mounted on the table
+                found.append(Collision(self._link_names[point[3]], name, point[8]))
+                if first_only:
+                    return found
+        if self._attached_id is not None:
+            held = f"held {self.attached.name}"
+            for name, body in self._obstacles.items():
+                for point in client.getClosestPoints(self._attached_id, body, padding):
+                    found.append(Collision(held, name, point[8]))
+                    if first_only:
+                        return found
+            for point in client.getClosestPoints(self._attached_id, arm, padding):
+                if point[4] not in self._tool_links:
+                    found.append(Collision(held, self._link_names[point[4]], point[8]))
+                    if first_only:
+                        return found
+        for a, b in self._self_pairs:
+            for point in client.getClosestPoints(arm, arm, padding, a, b):
+                found.append(Collision(self._link_names[a], self._link_names[b], point[8]))
+                if first_only:
+                    return found
+        return found
+
+    def is_valid(self, positions_rad, padding_m: float | None = None) -> bool:
+        q = np.asarray(positions_rad, dtype=float)
+        if not np.all(np.isfinite(q)) or not self.within_limits(q):
+            return False
+        return not self.collisions(q, padding_m, first_only=True)
+
+    def first_invalid(self, path_rad: np.ndarray, max_step_rad: float,
+                      padding_m: float | None = None) -> int | None:
+        """Index of the first invalid configuration along the polyline ``path_rad`` (N, dof),
+        checked at ``max_step_rad`` steps between points; None when the whole path is valid.
+        The index refers to the segment ``path_rad[index - 1] -> path_rad[index]``."""
+        path = np.asarray(path_rad, dtype=float)
+        if not self.is_valid(path[0], padding_m):
+            return 0
+        for index in range(1, len(path)):
+            step = path[index] - path[index - 1]
+            count = max(1, int(np.ceil(np.max(np.abs(step)) / max_step_rad)))
+            for fraction in np.arange(1, count + 1) / count:
+                if not self.is_valid(path[index - 1] + fraction * step, padding_m):
+                    return index
+        return None
