@@ -24,7 +24,7 @@ from cell_core.errors import CellError
 from cell_core.poses import matrix_from_xyz_rpy
 from cell_core.robot_model import arm_with_tool_urdf
 from planner_node.inverse_kinematics import IkFailure, solve
-from planner_node.ompl_adapter import plan_joint_path
+from planner_node.ompl_adapter import NoPathFound, plan_joint_path
 from planner_node.planning_scene import AttachedBody, PlanningScene
 from planner_node.time_parameterization import TimedTrajectory, densify, time_optimal
 
@@ -252,11 +252,21 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
         for start, goal, with_envelope in motion_pairs(configurations):
             attached = envelope if with_envelope else None
             scene.attach(attached)
-            joint_path = plan_joint_path(
-                configurations[start], configurations[goal], scene.lower_rad, scene.upper_rad,
-                scene.is_valid, "rrt_star", settings.rrt_star_budget_s,
-                settings.resolution_rad, settings.simplify_budget_s)
-            runs += 1
+            joint_path = None
+            for factor in (1, 2, 4):  # a hard pair gets more time rather than no motion
+                runs += 1
+                try:
+                    joint_path = plan_joint_path(
+                        configurations[start], configurations[goal], scene.lower_rad,
+                        scene.upper_rad, scene.is_valid, "rrt_star",
+                        factor * settings.rrt_star_budget_s, settings.resolution_rad,
+                        settings.simplify_budget_s)
+                    break
+                except NoPathFound as failure:
+                    log(f"{start} -> {goal}: {failure.reason}; trying again with more time")
+            if joint_path is None:
+                raise LibraryError(f"RRT* found no motion {start} -> {goal} in "
+                                   f"{7 * settings.rrt_star_budget_s:.1f} s")
             forward = _timed_checked(joint_path.waypoints_rad, velocity_limits,
                                      acceleration_limits, attached, check_trajectory)
             backward = _timed_checked(joint_path.waypoints_rad[::-1], velocity_limits,

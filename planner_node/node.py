@@ -1,14 +1,254 @@
-"""planner_node: not built yet (issue 3). The entry point exists so the package layout, colcon
-install and `ros2 run pick_place_cell planner_node` are in place; it says so and exits."""
+"""planner_node: motion planning for the cell on topics, with request ids.
 
-import sys
+Thin rclpy wrapper around ``MotionPlanner``. Callbacks only convert messages and queue them; one
+worker thread owns the planner (its PyBullet client is not thread-safe): it first loads or plans
+the motion library and publishes it (latched), then answers requests in arrival order. The
+planner plans; it never commands the controller — the task node decides what to execute and
+when. Interfaces: docs/interfaces.md.
+"""
 
-EXIT_NOT_IMPLEMENTED = 3
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from cell_core.description import load_cell_description
+from cell_core.errors import MessageConversionError
+from cell_core.msg_to_numpy import joint_state_positions, pose_msg_to_matrix
+from cell_core.node_main import run_node
+from cell_core.numpy_to_msg import joint_trajectory_msg, key_values
+from cell_core.parameters import read_parameters
+from planner_node.config import PARAMETERS, PlannerConfig, default_cache_dir
+from planner_node.motion_library import LibrarySettings
+from planner_node.planner import (
+    CartesianRequest,
+    JointRequest,
+    MotionPlanner,
+    PlannerSettings,
+    PlanningFailed,
+    PlanResult,
+)
+from planner_node.requests import (
+    START_CURRENT,
+    RequestError,
+    RequestPairer,
+    parse_options,
+    request_id,
+)
+
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+REQUESTS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+JOINT_STATE_MAX_AGE_S = 0.5  # wall time since the last /joint_states for start=current checks
+
+
+class PlannerNode(Node):
+    def __init__(self):
+        super().__init__("planner_node")
+        self.config = PlannerConfig(**read_parameters(self, PARAMETERS))
+        self.cell = load_cell_description(self.config.cell_description or None)
+        self.arm = self.cell.arm
+        self.fatal_error = None
+        self._requests: queue.Queue = queue.Queue()
+        self._pairer = RequestPairer(self.config.pairing_timeout_s)
+        self._pairer_lock = threading.Lock()
+        self._latest_joints = None  # (wall time, positions in arm order)
+        self._stop = threading.Event()
+
+        self._trajectory_pub = self.create_publisher(JointTrajectory, "planner/trajectory",
+                                                     REQUESTS_QOS)
+        self._status_pub = self.create_publisher(DiagnosticStatus, "planner/status",
+                                                 REQUESTS_QOS)
+        self._library_pub = self.create_publisher(DiagnosticStatus, "planner/library", LATCHED)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, RELIABLE_10)
+        self.create_subscription(JointTrajectory, "planner/joint_request", self._on_joint_request,
+                                 REQUESTS_QOS)
+        self.create_subscription(PoseArray, "planner/cartesian_request",
+                                 self._on_cartesian_waypoints, REQUESTS_QOS)
+        self.create_subscription(JointState, "planner/cartesian_request/start",
+                                 self._on_cartesian_start, REQUESTS_QOS)
+        self.create_timer(0.1, self._expire_halves)
+        self._worker = threading.Thread(target=self._work, name="planner", daemon=True)
+        self._worker.start()
+
+    # --- callbacks: convert and queue, never plan ------------------------------------------
+    def _on_joint_state(self, msg: JointState) -> None:
+        try:
+            positions = joint_state_positions(msg, self.arm.joint_names)
+        except MessageConversionError:  # a joint state without our arm's joints is not ours
+            return
+        self._latest_joints = (time.monotonic(), positions)
+
+    def _on_joint_request(self, msg: JointTrajectory) -> None:
+        key = request_id(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if not msg.points:
+            self._publish_failure(key, "joint", "the request has no points (start, ..., goal)")
+            return
+        self._requests.put(("joint", key, msg.header.frame_id, tuple(msg.joint_names),
+                            list(msg.points[0].positions), list(msg.points[-1].positions)))
+
+    def _on_cartesian_waypoints(self, msg: PoseArray) -> None:
+        key = request_id(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        with self._pairer_lock:
+            pair = self._pairer.add_waypoints(key, msg, time.monotonic())
+        if pair is not None:
+            self._queue_cartesian(key, *pair)
+
+    def _on_cartesian_start(self, msg: JointState) -> None:
+        key = request_id(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        with self._pairer_lock:
+            pair = self._pairer.add_start(key, msg, time.monotonic())
+        if pair is not None:
+            self._queue_cartesian(key, *pair)
+
+    def _queue_cartesian(self, key: str, waypoints: PoseArray, start: JointState) -> None:
+        if waypoints.header.frame_id not in ("", self.cell.world_frame):
+            self._publish_failure(key, "cartesian", f"waypoints are in frame "
+                                  f"{waypoints.header.frame_id!r}; send them in "
+                                  f"{self.cell.world_frame!r}")
+            return
+        try:
+            poses = tuple(pose_msg_to_matrix(p) for p in waypoints.poses)
+        except MessageConversionError as error:
+            self._publish_failure(key, "cartesian", f"bad waypoint: {error}")
+            return
+        self._requests.put(("cartesian", key, start.header.frame_id, tuple(start.name),
+                            list(start.position), poses))
+
+    def _expire_halves(self) -> None:
+        with self._pairer_lock:
+            expired = self._pairer.expire(time.monotonic())
+        for key, missing in expired:
+            self._publish_failure(key, "cartesian", f"the request's {missing} never arrived "
+                                  f"(waited {self.config.pairing_timeout_s} s)")
+
+    # --- worker ----------------------------------------------------------------------------
+    def _work(self) -> None:
+        try:
+            planner = self._make_planner()
+        except Exception as error:  # noqa: BLE001 - reported, and the node exits non-zero
+            self.fatal_error = error
+            self.get_logger().fatal(f"cannot prepare the motion library: {error}")
+            return
+        while not self._stop.is_set():
+            try:
+                item = self._requests.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self._serve(planner, item)
+        planner.close()
+
+    def _make_planner(self) -> MotionPlanner:
+        config = self.config
+        settings = PlannerSettings(
+            online_budget_s=config.online_budget_s,
+            collision_padding_m=config.collision_padding_m,
+            sample_period_s=config.sample_period_s,
+            library=LibrarySettings(
+                grid_points_per_bin=config.library_grid_points, clearance_m=0.03,
+                rrt_star_budget_s=config.rrt_star_budget_s, simplify_budget_s=0.5,
+                resolution_rad=0.01, padding_m=config.collision_padding_m))
+        planner = MotionPlanner(self.cell, settings)
+        library = planner.prepare_library(config.cache_dir or default_cache_dir(),
+                                          log=self.get_logger().info)
+        report = library.report
+        self.get_logger().info(
+            f"motion library {report.key} from {report.source}: {report.motions} motions, "
+            f"{report.rrt_star_runs} RRT* runs, {report.time_s:.1f} s")
+        values = {"cache_key": report.key, "source": report.source,
+                  "rrt_star_runs": report.rrt_star_runs, "motions": report.motions,
+                  "time_s": f"{report.time_s:.3f}", "path": report.path,
+                  "joint_names": ",".join(self.arm.joint_names)}
+        for name, q in library.configurations.items():
+            values[f"configuration/{name}"] = ",".join(f"{v:.9f}" for v in q)
+        self._library_pub.publish(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="planner_node/motion_library", message="ready",
+            hardware_id=self.arm.name, values=key_values(values)))
+        return planner
+
+    def _serve(self, planner: MotionPlanner, item) -> None:
+        kind, key, options_text, names, start, goal_or_poses = item
+        received = time.perf_counter()
+        try:
+            options = parse_options(options_text)
+            if options.start == START_CURRENT:
+                self._check_current(names, start)
+            if kind == "joint":
+                result = planner.plan_joint(JointRequest(
+                    names, start, goal_or_poses, options.held, options.budget_s))
+            else:
+                result = planner.plan_cartesian(CartesianRequest(
+                    names, start, goal_or_poses, options.held))
+        except (RequestError, PlanningFailed) as error:
+            self._publish_failure(key, kind, getattr(error, "reason", str(error)),
+                                  time.perf_counter() - received,
+                                  getattr(error, "fraction", 0.0))
+            return
+        self._publish_result(key, kind, result, time.perf_counter() - received)
+
+    def _check_current(self, names, start) -> None:
+        latest = self._latest_joints
+        if latest is None or time.monotonic() - latest[0] > JOINT_STATE_MAX_AGE_S:
+            raise RequestError("start=current, but no /joint_states arrived in the last "
+                               f"{JOINT_STATE_MAX_AGE_S} s; send start=planned with the "
+                               "configuration the motion starts from")
+        if sorted(names) != sorted(self.arm.joint_names) or len(start) != len(names):
+            raise RequestError(f"joint_names {list(names)} with {len(start)} positions are not "
+                               f"the arm's joints {list(self.arm.joint_names)}")
+        current = latest[1]
+        for name, value in zip(names, start, strict=True):
+            error = abs(value - current[self.arm.joint_names.index(name)])
+            if not error <= self.config.start_tolerance_rad:
+                raise RequestError(
+                    f"the start is {error:.4f} rad from the current state of {name} "
+                    f"(tolerance {self.config.start_tolerance_rad} rad); plan from where the "
+                    "arm is, or send start=planned")
+
+    def _publish_result(self, key: str, kind: str, result: PlanResult, total_s: float) -> None:
+        t = result.trajectory
+        msg = joint_trajectory_msg(self.arm.joint_names, t.times_s, t.positions_rad,
+                                   t.velocities_rad_s, t.accelerations_rad_s2)
+        sec, nanosec = key.split(".")
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(sec), int(nanosec)
+        self._trajectory_pub.publish(msg)
+        self._status_pub.publish(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="planner_node/request", hardware_id=key,
+            message=f"{kind} plan ({result.source}) {t.duration_s:.3f} s",
+            values=key_values({
+                "request_id": key, "kind": kind, "result": "ok", "source": result.source,
+                "planning_time_ms": f"{1000 * result.planning_time_s:.3f}",
+                "answer_time_ms": f"{1000 * total_s:.3f}",
+                "duration_s": f"{t.duration_s:.4f}",
+                "ideal_duration_s": f"{t.ideal_duration_s:.4f}",
+                "path_length_rad": f"{result.path_length_rad:.4f}",
+                "start_name": result.start_name, "goal_name": result.goal_name,
+                "fraction": "1.0", "reason": ""})))
+
+    def _publish_failure(self, key: str, kind: str, reason: str, total_s: float = 0.0,
+                         fraction: float = 0.0) -> None:
+        self.get_logger().warn(f"request {key} ({kind}) failed: {reason}")
+        self._status_pub.publish(DiagnosticStatus(
+            level=DiagnosticStatus.ERROR, name="planner_node/request", hardware_id=key,
+            message=reason, values=key_values({
+                "request_id": key, "kind": kind, "result": "failed", "reason": reason,
+                "planning_time_ms": f"{1000 * total_s:.3f}", "fraction": f"{fraction:.4f}"})))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._worker.join(timeout=5.0)
 
 
 def main(args=None) -> int:
-    print("planner_node is not implemented yet (issue 3); nothing was started.", file=sys.stderr)
-    return EXIT_NOT_IMPLEMENTED
+    return run_node(PlannerNode, args)
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ class PlannerSettings:
     cartesian_step_rad: float = 0.02
     cartesian_max_joint_step_rad: float = 0.1
     cartesian_padding_m: float = 0.003
+    held_contact_m: float = 0.02  # a held object may touch what it rested on this near the start
     sample_period_s: float = 0.02
     library: LibrarySettings = field(default_factory=lambda: LibrarySettings(
         grid_points_per_bin=5, clearance_m=0.03, rrt_star_budget_s=1.5, simplify_budget_s=0.5,
@@ -231,6 +232,19 @@ class MotionPlanner:
             return trajectory
         raise PlanningFailed(f"the timed path fails its final check: {last_error.reason}")
 
+    def _check_held_beyond_contact(self, trajectory: TimedTrajectory,
+                                   attached: AttachedBody) -> None:
+        scene = self.scene
+        start_m = scene.kinematics.tool_pose_world(trajectory.positions_rad[0])[:3, 3]
+        scene.attach(attached)
+        for index, q in enumerate(trajectory.dense_positions(self.settings.check_step_rad)):
+            moved_m = np.linalg.norm(scene.kinematics.tool_pose_world(q)[:3, 3] - start_m)
+            if moved_m <= self.settings.held_contact_m:
+                continue
+            hits = [c for c in scene.collisions(q, 0.0) if c.body_a.startswith("held")]
+            if hits:
+                raise PlanningFailed(f"trajectory sample {index} collides: {hits[0]}")
+
     def plan_cartesian(self, request: CartesianRequest) -> PlanResult:
         started = time.perf_counter()
         try:
@@ -253,24 +267,27 @@ class MotionPlanner:
                 raise PlanningFailed(f"waypoint {index} has a non-unit orientation quaternion")
         attached = self._attached(request.held)
         previous = self.scene.attached
-        self.scene.attach(attached)
+        self.scene.attach(None)
         try:
             padding = self.settings.cartesian_padding_m
             self._check_configuration(start, "the start configuration", 0.0)
+            self.scene.attach(attached)
             original_padding = self.scene.padding_m
             self.scene.padding_m = padding
             try:
                 line = straight_line_path(
                     self.scene, start, list(request.waypoints_world),
                     self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
-                    self.settings.cartesian_max_joint_step_rad)
+                    self.settings.cartesian_max_joint_step_rad, self.settings.held_contact_m)
             finally:
                 self.scene.padding_m = original_padding
             if line.fraction < 1.0:
                 raise PlanningFailed(
                     f"Cartesian path achieved {100 * line.fraction:.1f} % of the line: "
                     f"{line.stop_reason}", fraction=line.fraction)
-            trajectory = self._timed(line.positions_rad, attached)
+            trajectory = self._timed(line.positions_rad, None)
+            if attached is not None:  # the held body's own final check, past its contact zone
+                self._check_held_beyond_contact(trajectory, attached)
         finally:
             self.scene.attach(previous)
         length = float(np.sum(np.linalg.norm(np.diff(line.positions_rad, axis=0), axis=1)))

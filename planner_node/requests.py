@@ -1,0 +1,92 @@
+"""Planner request envelopes on standard message types: ids, options and request pairing.
+
+No rclpy here (the node converts messages to these plain values). A request is identified by
+its header stamp (the requester's clock when it asked, unique per request); options ride in the
+``header.frame_id`` of the message that carries the start state, as ``key=value`` pairs joined
+by ``;`` (JointTrajectory and JointState have no frame of their own). See docs/interfaces.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from cell_core.errors import CellError
+
+HELD_NONE = "none"
+START_CURRENT = "current"
+START_PLANNED = "planned"
+
+
+class RequestError(CellError):
+    pass
+
+
+@dataclass(frozen=True)
+class RequestOptions:
+    held: str = HELD_NONE  # none, envelope or a catalogue object name
+    start: str = START_CURRENT  # current: checked against /joint_states; planned: trusted
+    budget_s: float | None = None  # online planning time budget; None: the node's default
+
+
+def request_id(sec: int, nanosec: int) -> str:
+    return f"{sec}.{nanosec:09d}"
+
+
+def parse_options(text: str) -> RequestOptions:
+    """``"held=envelope;start=planned;budget_s=0.5"`` to options; '' gives the defaults."""
+    values: dict[str, str] = {}
+    for item in filter(None, (part.strip() for part in text.split(";"))):
+        key, separator, value = item.partition("=")
+        if not separator or not key.strip() or not value.strip():
+            raise RequestError(f"option {item!r} in {text!r} is not key=value")
+        values[key.strip()] = value.strip()
+    unknown = set(values) - {"held", "start", "budget_s"}
+    if unknown:
+        raise RequestError(f"unknown option(s) {sorted(unknown)} in {text!r}; known: held, "
+                           "start, budget_s")
+    start = values.get("start", START_CURRENT)
+    if start not in (START_CURRENT, START_PLANNED):
+        raise RequestError(f"start={start!r} is not {START_CURRENT!r} or {START_PLANNED!r}")
+    budget = None
+    if "budget_s" in values:
+        try:
+            budget = float(values["budget_s"])
+        except ValueError:
+            budget = math.nan
+        if not math.isfinite(budget) or not 0.0 < budget <= 60.0:
+            raise RequestError(f"budget_s={values['budget_s']!r} is not a number in (0, 60]")
+    return RequestOptions(held=values.get("held", HELD_NONE), start=start, budget_s=budget)
+
+
+class RequestPairer:
+    """Pairs the two halves of a Cartesian request (waypoints and start state) by request id,
+    like an exact-time synchronizer; a half left alone longer than ``timeout_s`` expires."""
+
+    def __init__(self, timeout_s: float):
+        self.timeout_s = timeout_s
+        self._waypoints: dict[str, tuple[float, object]] = {}
+        self._starts: dict[str, tuple[float, object]] = {}
+
+    def add_waypoints(self, key: str, value, now_s: float):
+        return self._add(key, value, now_s, self._waypoints, self._starts, first=True)
+
+    def add_start(self, key: str, value, now_s: float):
+        return self._add(key, value, now_s, self._starts, self._waypoints, first=False)
+
+    def _add(self, key, value, now_s, mine, theirs, first: bool):
+        """The (waypoints, start) pair when this completes one, else None."""
+        if key in theirs:
+            _, other = theirs.pop(key)
+            return (value, other) if first else (other, value)
+        mine[key] = (now_s, value)
+        return None
+
+    def expire(self, now_s: float) -> list[tuple[str, str]]:
+        """(request id, missing half) of every half that waited too long; they are dropped."""
+        expired = []
+        for halves, missing in ((self._waypoints, "start state"), (self._starts, "waypoints")):
+            for key in [k for k, (t, _) in halves.items() if now_s - t > self.timeout_s]:
+                del halves[key]
+                expired.append((key, missing))
+        return expired

@@ -1,0 +1,284 @@
+"""planner_node without ROS: kinematics, collisions, timing, Cartesian lines, requests, cache."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet
+import pytest
+from pybullet_utils.bullet_client import BulletClient
+from scipy.spatial.transform import Rotation
+
+from cell_core.cell_bodies import link_index_by_name
+from cell_core.description import BinPose
+from cell_core.hermite import hermite_spline
+from cell_core.kinematics import ArmKinematics
+from cell_core.poses import matrix_from_xyz_rpy
+from cell_core.robot_model import write_arm_with_tool_urdf
+from planner_node.inverse_kinematics import IkFailure, solve, solve_with_restarts
+from planner_node.motion_library import LibrarySettings
+from planner_node.planner import (
+    CartesianRequest,
+    JointRequest,
+    MotionPlanner,
+    PlannerSettings,
+    PlanningFailed,
+)
+from planner_node.planning_scene import PlanningScene
+from planner_node.requests import RequestError, RequestPairer, parse_options
+from planner_node.time_parameterization import densify, time_optimal
+
+SMALL_LIBRARY = LibrarySettings(grid_points_per_bin=1, clearance_m=0.03, rrt_star_budget_s=0.5,
+                                simplify_budget_s=0.2, resolution_rad=0.01, padding_m=0.01)
+
+
+@pytest.fixture(scope="module")
+def scene(cell):
+    scene = PlanningScene(cell)
+    yield scene
+    scene.close()
+
+
+@pytest.fixture(scope="module")
+def planner(cell, tmp_path_factory):
+    planner = MotionPlanner(cell, PlannerSettings(library=SMALL_LIBRARY))
+    planner.prepare_library(str(tmp_path_factory.mktemp("cache")), log=lambda _: None)
+    yield planner
+    planner.close()
+
+
+def down_pose(xyz, yaw_rad=0.0):
+    return matrix_from_xyz_rpy(xyz, (np.pi, 0.0, yaw_rad))
+
+
+def test_fk_agrees_with_pybullet(cell):
+    arm = cell.arm
+    kinematics = ArmKinematics(arm)
+    client = BulletClient(connection_mode=pybullet.DIRECT)
+    try:
+        body = client.loadURDF(write_arm_with_tool_urdf(arm), useFixedBase=True)
+        names = link_index_by_name(client, body)
+        joints = [names["joint:" + n] for n in arm.joint_names]
+        tool = names[arm.tool_frame]
+        rng = np.random.default_rng(3)
+        worst_m, worst_rad = 0.0, 0.0
+        for _ in range(200):
+            q = rng.uniform(-2.0, 2.0, arm.dof)
+            for index, value in zip(joints, q, strict=True):
+                client.resetJointState(body, index, value)
+            state = client.getLinkState(body, tool, computeForwardKinematics=1)
+            ours = kinematics.tool_pose_world(q)
+            worst_m = max(worst_m, np.linalg.norm(ours[:3, 3] - np.array(state[4])))
+            theirs = Rotation.from_quat(state[5]).as_matrix()
+            worst_rad = max(worst_rad, Rotation.from_matrix(ours[:3, :3] @ theirs.T).magnitude())
+    finally:
+        client.disconnect()
+    assert worst_m < 1e-6
+    assert worst_rad < 1e-6
+
+
+def test_jacobian_matches_finite_differences(cell):
+    kinematics = ArmKinematics(cell.arm)
+    q = np.array([0.3, 0.5, -0.2, -1.2, 0.4, 1.0, 0.1])
+    jacobian, tool = kinematics.jacobian_world(q)
+    for j in range(kinematics.dof):
+        dq = np.zeros(kinematics.dof)
+        dq[j] = 1e-7
+        moved = kinematics.tool_pose_world(q + dq)
+        linear = (moved[:3, 3] - tool[:3, 3]) / 1e-7
+        angular = Rotation.from_matrix(moved[:3, :3] @ tool[:3, :3].T).as_rotvec() / 1e-7
+        np.testing.assert_allclose(jacobian[:3, j], linear, atol=1e-5)
+        np.testing.assert_allclose(jacobian[3:, j], angular, atol=1e-5)
+
+
+def test_ik_round_trips(scene):
+    rng = np.random.default_rng(5)
+    home = np.array(scene.arm.home_positions_rad)
+    solved = 0
+    for _ in range(30):
+        q_true = np.clip(home + rng.uniform(-0.6, 0.6, scene.arm.dof), scene.lower_rad,
+                         scene.upper_rad)
+        target = scene.kinematics.tool_pose_world(q_true)
+        q = solve_with_restarts(scene.kinematics, target, home, scene.lower_rad,
+                                scene.upper_rad)
+        reached = scene.kinematics.tool_pose_world(q)
+        assert np.linalg.norm(reached[:3, 3] - target[:3, 3]) < 2e-4
+        assert Rotation.from_matrix(reached[:3, :3] @ target[:3, :3].T).magnitude() < 2e-3
+        assert scene.within_limits(q)
+        solved += 1
+    assert solved == 30
+
+
+def test_ik_says_why_it_fails(scene):
+    home = np.array(scene.arm.home_positions_rad)
+    with pytest.raises(IkFailure, match="did not converge"):
+        solve(scene.kinematics, down_pose((2.0, 0.0, 0.3)), home, scene.lower_rad,
+              scene.upper_rad)
+    with pytest.raises(IkFailure, match="not a finite"):
+        solve(scene.kinematics, np.full((4, 4), np.nan), home, scene.lower_rad,
+              scene.upper_rad)
+
+
+def test_collision_checker_finds_a_known_collision_and_passes_a_free_pose(scene, cell):
+    home = np.array(cell.arm.home_positions_rad)
+    assert scene.collisions(home) == []
+    assert scene.is_valid(home)
+    # Tool pushed 3 cm into the source bin's floor.
+    source = cell.bins["source"].nominal
+    q = solve_with_restarts(scene.kinematics, down_pose((*source.center_xy_m, -0.02)), home,
+                            scene.lower_rad, scene.upper_rad)
+    hits = scene.collisions(q)
+    assert any(c.body_b == "source_bin" for c in hits), hits
+    assert not scene.is_valid(q)
+    # Folded onto itself: the tool against the base.
+    folded = home.copy()
+    folded[1], folded[3], folded[5] = 1.2, -2.0, -2.0
+    assert not scene.is_valid(folded)
+
+
+def test_timed_trajectory_respects_every_limit(cell):
+    arm = cell.arm
+    velocity = np.array(arm.velocity_limits_rad_s)
+    acceleration = np.array(arm.acceleration_limits_rad_s2)
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        waypoints = rng.uniform(-1.5, 1.5, (4, arm.dof))
+        trajectory = time_optimal(densify(waypoints, 0.1), velocity, acceleration)
+        spline = hermite_spline(trajectory.times_s, trajectory.positions_rad,
+                                trajectory.velocities_rad_s, trajectory.accelerations_rad_s2)
+        times = np.linspace(0.0, trajectory.duration_s, 20000)
+        assert np.all(np.abs(spline.derivative(1)(times)) <= velocity * (1 + 1e-9))
+        assert np.all(np.abs(spline.derivative(2)(times)) <= acceleration * (1 + 1e-9))
+        np.testing.assert_allclose(trajectory.positions_rad[0], waypoints[0])
+        np.testing.assert_allclose(trajectory.positions_rad[-1], waypoints[-1])
+        assert np.all(trajectory.velocities_rad_s[[0, -1]] == 0.0)
+        assert np.all(trajectory.accelerations_rad_s2[-1] == 0.0)
+        # Time-optimal: some joint uses most of its velocity or acceleration somewhere.
+        ratio = max(np.max(np.abs(spline.derivative(1)(times)) / velocity),
+                    np.max(np.abs(spline.derivative(2)(times)) / acceleration))
+        assert ratio > 0.8
+        assert trajectory.ideal_duration_s <= trajectory.duration_s
+
+
+def line_deviation(kinematics, trajectory, start_pose, end_pose):
+    """Largest distance of the tool from the start-end line [m] and angle from the commanded
+    (slerped) orientation [rad] along the executed spline."""
+    spline = trajectory.spline()
+    axis = end_pose[:3, 3] - start_pose[:3, 3]
+    length = np.linalg.norm(axis)
+    axis /= length
+    worst_m, worst_rad = 0.0, 0.0
+    for t in np.linspace(0.0, trajectory.duration_s, 400):
+        pose = kinematics.tool_pose_world(spline(t))
+        offset = pose[:3, 3] - start_pose[:3, 3]
+        worst_m = max(worst_m, np.linalg.norm(offset - axis * (offset @ axis)))
+        worst_rad = max(worst_rad, Rotation.from_matrix(
+            pose[:3, :3] @ end_pose[:3, :3].T).magnitude())
+    return worst_m, worst_rad
+
+
+def test_cartesian_descend_and_lift_stay_on_the_line(planner, cell):
+    kinematics = planner.scene.kinematics
+    names = cell.arm.joint_names
+    above = planner.library.configurations["above_source"]
+    top = kinematics.tool_pose_world(above)
+    offset = planner.scene.bin_poses["source"].matrix[:3, :3] @ np.array([0.08, -0.05, 0.0])
+    bottom = top.copy()
+    bottom[:3, 3] += offset
+    bottom[2, 3] = 0.06
+    down = planner.plan_cartesian(CartesianRequest(names, above, (bottom,)))
+    assert down.source == "cartesian"
+    assert line_deviation(kinematics, down.trajectory, top, bottom)[0] < 0.002
+    assert line_deviation(kinematics, down.trajectory, top, bottom)[1] < np.radians(1.0)
+    end = down.trajectory.positions_rad[-1]
+    up = planner.plan_cartesian(CartesianRequest(names, end, (top,), held="cube"))
+    deviation_m, deviation_rad = line_deviation(kinematics, up.trajectory, bottom, top)
+    assert deviation_m < 0.002 and deviation_rad < np.radians(1.0)
+
+
+def test_cartesian_failure_reports_the_fraction(planner, cell):
+    names = cell.arm.joint_names
+    above = planner.library.configurations["above_source"]
+    through_floor = planner.scene.kinematics.tool_pose_world(above)
+    through_floor[2, 3] = -0.05
+    with pytest.raises(PlanningFailed) as failure:
+        planner.plan_cartesian(CartesianRequest(names, above, (through_floor,)))
+    assert 0.5 < failure.value.fraction < 1.0
+    assert "collision" in failure.value.reason and "source_bin" in failure.value.reason
+
+
+def test_precomputed_lookup_and_online_plan(planner, cell):
+    names = cell.arm.joint_names
+    configurations = planner.library.configurations
+    transfer = planner.plan_joint(JointRequest(names, configurations["above_source"],
+                                               configurations["above_target"], "envelope"))
+    assert transfer.source == "precomputed"
+    assert transfer.planning_time_s < 0.005
+    goal = configurations["above_target"] + np.array([0.2, 0.1, 0.0, 0.1, 0.0, -0.1, 0.3])
+    online = planner.plan_joint(JointRequest(names, configurations["above_source"], goal))
+    assert online.source == "online"
+    np.testing.assert_allclose(online.trajectory.positions_rad[-1], goal)
+
+
+@pytest.mark.parametrize("start, goal, held, reason", [
+    ("home", "nan", "none", "NaN"),
+    ("home", "outside", "none", "outside its limits"),
+    ("home", "floor", "none", "in collision"),
+    ("home", "above_target", "anvil", "not 'none', 'envelope'"),
+])
+def test_bad_joint_requests_fail_with_their_reason(planner, cell, start, goal, held, reason):
+    configurations = dict(planner.library.configurations)
+    home = configurations["home"]
+    configurations["nan"] = home * np.nan
+    configurations["outside"] = home + np.array([0, 0, 0, 0, 0, 0, 4.0])
+    source = cell.bins["source"].nominal
+    configurations["floor"] = solve_with_restarts(
+        planner.scene.kinematics, down_pose((*source.center_xy_m, -0.02)), home,
+        planner.scene.lower_rad, planner.scene.upper_rad)
+    with pytest.raises(PlanningFailed, match=reason):
+        planner.plan_joint(JointRequest(cell.arm.joint_names, configurations[start],
+                                        configurations[goal], held))
+
+
+def test_wrong_joint_names_fail(planner, cell):
+    home = planner.library.configurations["home"]
+    with pytest.raises(PlanningFailed, match="not the arm's joints"):
+        planner.plan_joint(JointRequest(("a", "b"), home[:2], home[:2]))
+
+
+def test_cache_key_follows_the_bin_poses(cell, tmp_path):
+    first = MotionPlanner(cell, PlannerSettings(library=SMALL_LIBRARY))
+    report = first.prepare_library(str(tmp_path), log=lambda _: None).report
+    again = first.prepare_library(str(tmp_path), log=lambda _: None).report
+    first.close()
+    assert report.source == "planned" and report.rrt_star_runs >= 3
+    assert again.source == "cache" and again.rrt_star_runs == 0 and again.key == report.key
+    nominal = cell.bins["source"].nominal
+    moved = BinPose((nominal.center_xy_m[0] + 0.02, nominal.center_xy_m[1]), nominal.yaw_rad,
+                    nominal.inner_size_m)
+    second = MotionPlanner(cell, PlannerSettings(library=SMALL_LIBRARY),
+                           {"source": moved, "target": cell.bins["target"].nominal})
+    other = second.prepare_library(str(tmp_path), log=lambda _: None).report
+    second.close()
+    assert other.key != report.key and other.source == "planned"
+
+
+def test_request_options():
+    assert parse_options("").held == "none"
+    options = parse_options("held=envelope; start=planned;budget_s=0.5")
+    assert (options.held, options.start, options.budget_s) == ("envelope", "planned", 0.5)
+    for bad, message in (("held", "not key=value"), ("speed=2", "unknown option"),
+                         ("start=later", "start='later'"), ("budget_s=nan", "budget_s")):
+        with pytest.raises(RequestError, match=message):
+            parse_options(bad)
+
+
+def test_request_pairer_pairs_by_id_in_any_order_and_expires():
+    pairer = RequestPairer(timeout_s=1.0)
+    assert pairer.add_waypoints("1.000000001", "w1", 0.0) is None
+    assert pairer.add_start("2.000000000", "s2", 0.1) is None
+    assert pairer.add_start("1.000000001", "s1", 0.2) == ("w1", "s1")
+    assert pairer.add_waypoints("2.000000000", "w2", 0.3) == ("w2", "s2")
+    assert pairer.add_waypoints("3.000000000", "w3", 0.4) is None
+    assert pairer.expire(1.0) == []
+    assert pairer.expire(1.5) == [("3.000000000", "start state")]
+    assert pairer.add_start("3.000000000", "s3", 1.6) is None
