@@ -1,0 +1,258 @@
+"""planner_node over DDS with the real sim_bridge_node: 200 random reachable requests are
+planned, checked independently, and executed by the driver; a restart plans nothing."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pybullet
+import pytest
+from geometry_msgs.msg import PoseArray
+from pybullet_utils.bullet_client import BulletClient
+from sensor_msgs.msg import JointState
+
+from cell_core.cell_bodies import create_bin, create_table, link_index_by_name, load_arm
+from cell_core.hermite import hermite_spline
+from cell_core.kinematics import ArmKinematics
+from cell_core.msg_to_numpy import time_to_seconds
+from cell_core.numpy_to_msg import joint_trajectory_msg, matrix_to_pose_msg, seconds_to_time
+from cell_core.robot_model import joint_position_limits
+
+REQUEST_COUNT = 200
+CHECK_PERIOD_S = 0.004  # <= 1 cm of tool travel and <= 0.01 rad per joint at the limits
+ARRIVAL_TOLERANCE_RAD = 0.01
+
+
+class IndependentChecker:
+    """The simulator's geometry in a client of the test's own, checked at zero distance: not
+    the planner's padding, allowed-collision matrix or code path."""
+
+    def __init__(self, cell):
+        self.cell = cell
+        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        bodies = load_arm(self.client, cell.arm)
+        self.arm, self.joints = bodies.body_id, bodies.joint_indices
+        self.obstacles = [create_table(self.client, cell.table)] + [
+            create_bin(self.client, b.nominal, b.wall_thickness_m, b.floor_thickness_m)
+            for b in cell.bins.values()]
+        self.table = self.obstacles[0]
+        count = self.client.getNumJoints(self.arm)
+        parents = {i: self.client.getJointInfo(self.arm, i)[16] for i in range(count)}
+        flange = link_index_by_name(self.client, self.arm)[cell.arm.flange_link]
+        rigid = {flange} | {i for i in range(count) if i > flange}  # link 7 and the tool
+        self.set(cell.arm.home_positions_rad)
+        self.pairs = [(a, b) for a, b in itertools.combinations(range(-1, count), 2)
+                      if parents.get(b) != a and parents.get(a) != b
+                      and not (a in rigid and b in rigid)
+                      and not self.client.getClosestPoints(self.arm, self.arm, 0.0, a, b)]
+
+    def set(self, q):
+        for index, value in zip(self.joints, q, strict=True):
+            self.client.resetJointState(self.arm, index, float(value))
+
+    def collision(self, q) -> str | None:
+        self.set(q)
+        for body in self.obstacles:
+            for point in self.client.getClosestPoints(self.arm, body, 0.0):
+                if body == self.table and point[3] == -1:
+                    continue  # the base stands on the table
+                if point[8] < 0.0:
+                    return f"link {point[3]} penetrates body {body} by {-point[8]:.4f} m"
+        for a, b in self.pairs:
+            for point in self.client.getClosestPoints(self.arm, self.arm, 0.0, a, b):
+                if point[8] < 0.0:
+                    return f"links {a} and {b} penetrate by {-point[8]:.4f} m"
+        return None
+
+
+def check_trajectory(msg, cell, checker, lower, upper) -> np.ndarray:
+    """Limits and collisions along the spline the driver executes; returns the final q."""
+    arm = cell.arm
+    assert list(msg.joint_names) == list(arm.joint_names)
+    times = np.array([time_to_seconds(p.time_from_start) for p in msg.points])
+    q = np.array([p.positions for p in msg.points])
+    qd = np.array([p.velocities for p in msg.points])
+    qdd = np.array([p.accelerations for p in msg.points])
+    spline = hermite_spline(times, q, qd, qdd)
+    samples = np.arange(0.0, times[-1], CHECK_PERIOD_S).tolist() + [times[-1]]
+    positions = spline(samples)
+    assert np.all(positions >= lower - 1e-9) and np.all(positions <= upper + 1e-9)
+    assert np.all(np.abs(spline.derivative(1)(samples))
+                  <= np.array(arm.velocity_limits_rad_s) * (1 + 1e-6))
+    assert np.all(np.abs(spline.derivative(2)(samples))
+                  <= np.array(arm.acceleration_limits_rad_s2) * (1 + 1e-6))
+    for t, sample in zip(samples, positions, strict=True):
+        hit = checker.collision(sample)
+        assert hit is None, f"collision at t={t:.3f} s: {hit}"
+    return q[-1]
+
+
+def random_point_in_bin(cell, name, rng):
+    bin_pose = cell.bins[name].nominal
+    length, width, _ = bin_pose.inner_size_m
+    local = np.array([rng.uniform(-1, 1) * (length / 2 - 0.07),
+                      rng.uniform(-1, 1) * (width / 2 - 0.07)])
+    return np.array(bin_pose.center_xy_m) + bin_pose.matrix[:2, :2] @ local
+
+
+class Requests:
+    def __init__(self, probe, planner, cell):
+        self.probe, self.planner, self.cell = probe, planner, cell
+        self.counter = itertools.count(1)
+
+    def _stamp(self):
+        return seconds_to_time(1000.0 + next(self.counter) * 1e-3)
+
+    def joint(self, start, goal, options=""):
+        msg = joint_trajectory_msg(self.cell.arm.joint_names, [0.0, 1.0], [start, goal],
+                                   [np.zeros(7), np.zeros(7)])
+        msg.header.stamp = self._stamp()
+        msg.header.frame_id = options
+        self.planner.joint_pub.publish(msg)
+        return self.planner.key(msg.header.stamp)
+
+    def cartesian(self, start, poses, options=""):
+        stamp = self._stamp()
+        waypoints = PoseArray()
+        waypoints.header.stamp, waypoints.header.frame_id = stamp, "world"
+        waypoints.poses = [matrix_to_pose_msg(p) for p in poses]
+        state = JointState()
+        state.header.stamp, state.header.frame_id = stamp, options
+        state.name = list(self.cell.arm.joint_names)
+        state.position = [float(v) for v in start]
+        self.planner.waypoints_pub.publish(waypoints)
+        self.planner.start_pub.publish(state)
+        return self.planner.key(stamp)
+
+
+def execute(probe, msg, final_q) -> list:
+    """Send the planner's trajectory to the driver to start now (stamp 0, as the task node
+    will), wait for arrival; return the joint states of the execution."""
+    rejected = int(probe.controller_status().get("rejected", "0"))
+    duration_s = time_to_seconds(msg.points[-1].time_from_start)
+    start_s = probe.clock_s  # the driver starts it on receipt, a little later
+    msg.header.stamp = seconds_to_time(0.0)
+    probe.trajectory_pub.publish(msg)
+
+    def arrived(state):
+        return (state[0] >= start_s + duration_s
+                and np.max(np.abs(state[1] - final_q)) < ARRIVAL_TOLERANCE_RAD
+                and np.max(np.abs(state[2])) < 2e-3)
+    try:
+        probe.wait_for(lambda: arrived(probe.last_joint_state()), 60.0, "arrival")
+    except TimeoutError as error:
+        raise AssertionError(f"{error}; controller: {probe.controller_status()}") from error
+    assert int(probe.controller_status().get("rejected", "0")) == rejected
+    return probe.joint_states_since(start_s)
+
+
+def line_deviation_m(kinematics, states, start_pose, end_pose) -> float:
+    axis = end_pose[:3, 3] - start_pose[:3, 3]
+    axis /= np.linalg.norm(axis)
+    worst = 0.0
+    for _, q, _ in states:
+        offset = kinematics.tool_pose_world(q)[:3, 3] - start_pose[:3, 3]
+        worst = max(worst, float(np.linalg.norm(offset - axis * (offset @ axis))))
+    return worst
+
+
+def test_200_random_requests_are_safe_and_executed(cell_factory, cell, tmp_path):
+    rng = np.random.default_rng(2026)
+    kinematics = ArmKinematics(cell.arm)
+    checker = IndependentChecker(cell)
+    limits = np.array(joint_position_limits(cell.arm))
+    lower, upper = limits[:, 0], limits[:, 1]
+    results = {"precomputed": 0, "online": 0, "cartesian": 0}
+    failures, executed_deviation_m = [], []
+    with cell_factory(tmp_path / "cache") as (probe, planner, _):
+        configurations = {k.split("/", 1)[1]: np.array([float(v) for v in value.split(",")])
+                          for k, value in planner.library.items()
+                          if k.startswith("configuration/")}
+        requests = Requests(probe, planner, cell)
+
+        def current():
+            return probe.last_joint_state()[1]
+
+        def run(key, expect_source=None, line=None):
+            answer = planner.answer(key)
+            status = answer["status"]
+            if status["result"] != "ok":
+                failures.append(status["reason"])
+                return False
+            assert expect_source is None or status["source"] == expect_source, status
+            results[status["source"]] += 1
+            final_q = check_trajectory(answer["trajectory"], cell, checker, lower, upper)
+            states = execute(probe, answer["trajectory"], final_q)
+            if line is not None:
+                executed_deviation_m.append(line_deviation_m(kinematics, states, *line))
+            return True
+
+        # From home to the source bin: the precomputed first move.
+        run(requests.joint(current(), configurations["above_source"]), "precomputed")
+        bin_name = "source"
+        while sum(results.values()) + len(failures) < REQUEST_COUNT:
+            other = "target" if bin_name == "source" else "source"
+            top = kinematics.tool_pose_world(current())
+            bottom = top.copy()
+            bottom[:2, 3] = random_point_in_bin(cell, bin_name, rng)
+            bottom[2, 3] = rng.uniform(0.06, 0.2)
+            run(requests.cartesian(current(), [bottom]), "cartesian", (top, bottom))
+            lifted = kinematics.tool_pose_world(current())
+            up = lifted.copy()
+            up[2, 3] = rng.uniform(0.3, 0.45)
+            run(requests.cartesian(current(), [up], "held=cube"), "cartesian", (lifted, up))
+            goal_bin = other if rng.uniform() < 0.5 else bin_name
+            run(requests.joint(current(), configurations[f"above_{goal_bin}"], "held=cube"),
+                "online")
+            if goal_bin == bin_name:
+                run(requests.joint(current(), configurations[f"above_{other}"],
+                                   "held=envelope"), "precomputed")
+            bin_name = other
+    assert len(failures) <= REQUEST_COUNT // 50, failures
+    assert min(results.values()) >= 20, results
+    print(f"\nrequests: {results}, failures: {len(failures)} {failures[:3]}; executed Cartesian "
+          f"deviation max {1000 * max(executed_deviation_m):.2f} mm, p50 "
+          f"{1000 * np.median(executed_deviation_m):.2f} mm")
+    assert max(executed_deviation_m) < 0.002
+
+
+@pytest.mark.parametrize("bad, reason", [
+    ({"goal": "nan"}, "NaN"),
+    ({"options": "held=anvil"}, "not 'none', 'envelope'"),
+    ({"options": "speed=3"}, "unknown option"),
+    ({"start": "far"}, "from the current state"),
+])
+def test_bad_requests_get_a_failure_with_the_reason(cell_factory, cell, tmp_path, bad, reason):
+    with cell_factory(tmp_path / "cache") as (probe, planner, _):
+        requests = Requests(probe, planner, cell)
+        q = probe.last_joint_state()[1]
+        start = q + 0.5 if bad.get("start") == "far" else q
+        goal = q * np.nan if bad.get("goal") == "nan" else q + 0.1
+        answer = planner.answer(requests.joint(start, goal, bad.get("options", "")))
+        assert answer["status"]["result"] == "failed"
+        assert reason in answer["status"]["reason"]
+        assert "trajectory" not in answer
+        # The node carries on: a good request right after is answered.
+        good = planner.answer(requests.joint(q, q + 0.1))
+        assert good["status"]["result"] == "ok", good["status"]
+
+
+def test_restart_takes_the_library_from_the_cache(cell_factory, cell, tmp_path):
+    cache = tmp_path / "cache"
+    with cell_factory(cache, sim=False) as (_, planner, _):
+        first = dict(planner.library)
+    assert first["source"] == "planned" and int(first["rrt_star_runs"]) >= 3
+    with cell_factory(cache, sim=False) as (probe, planner, _):
+        second = dict(planner.library)
+        assert second["source"] == "cache" and second["rrt_star_runs"] == "0"
+        assert second["cache_key"] == first["cache_key"]
+        source = np.array([float(v) for v in second["configuration/above_source"].split(",")])
+        target = np.array([float(v) for v in second["configuration/above_target"].split(",")])
+        requests = Requests(probe, planner, cell)
+        times = []
+        for _ in range(20):
+            answer = planner.answer(requests.joint(source, target, "held=envelope;start=planned"))
+            assert answer["status"]["source"] == "precomputed"
+            times.append(float(answer["status"]["answer_time_ms"]))
+        assert np.median(times) < 5.0, times
