@@ -3,9 +3,10 @@
 The geometric path is a cubic spline through the (densified) waypoints, parameterized by joint
 space arc length; toppra (reachability analysis, Pham & Pham 2018) finds the fastest timing
 under the joint velocity and acceleration limits, at rest at both ends. The result is sampled at
-a fixed period with positions, velocities and accelerations, which the driver interpolates with
-quintic Hermite splines; that spline is then checked against the real limits, and if it
-overshoots anywhere the timing is redone with a larger margin. So every trajectory that leaves
+a fixed period with positions, velocities and accelerations (the last point at zero velocity,
+its acceleration the final deceleration), which the driver interpolates with quintic Hermite
+splines; that spline is then checked against the real limits, and if it overshoots anywhere the
+timing is redone with a larger margin. So every trajectory that leaves
 the planner is accepted by a driver that enforces the limits.
 """
 
@@ -24,7 +25,9 @@ from cell_core.hermite import hermite_spline
 toppra.setup_logging("WARNING")
 
 CHECK_SAMPLES_PER_SEGMENT = 24  # as the sim bridge's controller checks
-MARGIN_SCHEDULE = ((0.97, 0.92), (0.93, 0.85), (0.85, 0.7), (0.7, 0.5))  # velocity, acceleration
+# Fractions of the (velocity, acceleration) limits tried in turn: toppra's own discretization
+# and the driver's spline between samples may exceed what toppra was given by a little.
+MARGIN_SCHEDULE = ((0.99, 0.99), (0.97, 0.95), (0.93, 0.85), (0.85, 0.7), (0.7, 0.5))
 
 
 class TimingFailed(CellError):
@@ -127,8 +130,7 @@ def time_optimal(waypoints_rad: np.ndarray, velocity_limits_rad_s, acceleration_
         velocities = trajectory(times, 1)
         accelerations = trajectory(times, 2)
         positions[0], positions[-1] = waypoints[0], waypoints[-1]
-        velocities[0] = velocities[-1] = 0.0
-        accelerations[-1] = 0.0  # the driver requires the last point at rest
+        velocities[0] = velocities[-1] = 0.0  # at rest at both ends
         ratios = _limit_ratio(times, positions, velocities, accelerations, velocity_limits,
                               acceleration_limits)
         if ratios[0] <= 1.0 and ratios[1] <= 1.0:

@@ -210,8 +210,9 @@ def validate_trajectory(command: TrajectoryCommand, limits: JointLimits,
             RejectionReason.TIME_NOT_INCREASING,
             f"time_from_start must be >= 0 and strictly increasing; point {bad} has "
             f"{times[bad]:.6f} s after {times[bad - 1] if bad else 0.0:.6f} s")
-    final_acc = accelerations[-1] if accelerations is not None else np.zeros(len(order))
-    if np.max(np.abs(velocities[-1])) > 1e-6 or np.max(np.abs(final_acc)) > 1e-6:
+    # At rest means zero velocity (as ros2_control checks): the last point's acceleration is
+    # the approach's deceleration, the mirror of the step a trajectory starts with.
+    if np.max(np.abs(velocities[-1])) > 1e-6:
         raise TrajectoryRejected(
             RejectionReason.NONZERO_FINAL_VELOCITY,
             f"the last point must be at rest; velocities {np.round(velocities[-1], 4).tolist()}")

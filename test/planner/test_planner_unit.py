@@ -151,7 +151,6 @@ def test_timed_trajectory_respects_every_limit(cell):
         np.testing.assert_allclose(trajectory.positions_rad[0], waypoints[0])
         np.testing.assert_allclose(trajectory.positions_rad[-1], waypoints[-1])
         assert np.all(trajectory.velocities_rad_s[[0, -1]] == 0.0)
-        assert np.all(trajectory.accelerations_rad_s2[-1] == 0.0)
         # Time-optimal: some joint uses most of its velocity or acceleration somewhere.
         ratio = max(np.max(np.abs(spline.derivative(1)(times)) / velocity),
                     np.max(np.abs(spline.derivative(2)(times)) / acceleration))
