@@ -42,13 +42,3 @@ def projection_matrix(camera: CameraDescription, near_m: float, far_m: float) ->
 def depth_buffer_to_metres(buffer: np.ndarray, near_m: float, far_m: float) -> np.ndarray:
     """OpenGL depth buffer in [0, 1] to z along the optical axis [m]."""
     return far_m * near_m / (far_m - (far_m - near_m) * buffer)
-
-
-def back_project(depth_m: np.ndarray, camera_matrix: np.ndarray) -> np.ndarray:
-    """(H, W) depth [m] to (H, W, 3) points in the optical frame; invalid depth gives NaN."""
-    h, w = depth_m.shape
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    z = np.where(depth_m > 0, depth_m, np.nan)
-    x = (u - camera_matrix[0, 2]) * z / camera_matrix[0, 0]
-    y = (v - camera_matrix[1, 2]) * z / camera_matrix[1, 1]
-    return np.stack([x, y, z], axis=-1)

@@ -9,9 +9,9 @@ from geometry_msgs.msg import PoseArray
 from std_srvs.srv import Trigger
 from test_suction import flat_box, summary
 
+from cell_core.camera_geometry import back_project
 from cell_core.msg_to_numpy import camera_matrix_from_info, depth_image_to_metres, image_to_array
 from cell_core.poses import transform_points
-from sim_bridge_node.camera_model import back_project
 from sim_bridge_node.node import LATCHED
 
 

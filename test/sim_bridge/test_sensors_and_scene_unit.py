@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_bridge_node.camera_model import back_project, depth_buffer_to_metres, projection_matrix
+from cell_core.camera_geometry import back_project
+from sim_bridge_node.camera_model import depth_buffer_to_metres, projection_matrix
 from sim_bridge_node.depth_noise import apply_depth_noise, depth_sigma_m, to_millimetres_u16
 from sim_bridge_node.scene import object_counts, sample_scene
 

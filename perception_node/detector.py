@@ -1,0 +1,129 @@
+"""One detection: bin poses, faces, fitted objects and ordered picks from one RGB-D frame pair.
+
+No rclpy. ``detect_bin_contents`` runs the pipeline on the source camera's frame; candidates are
+ordered as the warehouse pipeline does (highest mean face z first), with reachability (inside the
+arm's top-down reach annulus, cup and extrusion clear of the bin walls, face turned up enough)
+and the spade projects' neighbour count (fewer neighbours first) as tie-breaks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cell_core.description import CellDescription
+from cell_core.errors import CellError
+from cell_core.poses import invert, transform_points
+from perception_node.bin_detection import BinEstimate, detect_bin
+from perception_node.model_fit import FitSettings, ObjectFit, fit_face
+from perception_node.pick_point import Pick, pick_on_face
+from perception_node.point_cloud import filtered_depth_m, world_points
+from perception_node.segmentation import SegmentationSettings, segment_faces
+
+MAX_FACE_TILT_DEG = 35.0  # the suction cup's seal tolerates 15 deg; the arm tilts the rest
+Z_TIE_M = 0.01  # faces within this height count as equally high
+NEIGHBOUR_RADIUS_M = 0.08
+DEFAULT_SEGMENTATION = SegmentationSettings()
+DEFAULT_FITTING = FitSettings()
+
+
+class BadFrame(CellError):
+    pass
+
+
+@dataclass
+class Detection:
+    bins: dict[str, BinEstimate]
+    objects: list[ObjectFit] = field(default_factory=list)
+    picks: list[Pick] = field(default_factory=list)  # best first
+    rejected: list[str] = field(default_factory=list)  # why faces were not picked
+    faces: int = 0
+
+
+def check_frame(rgb: np.ndarray, depth_mm: np.ndarray, width: int, height: int) -> None:
+    if rgb.shape[:2] != depth_mm.shape[:2]:
+        raise BadFrame(f"color {rgb.shape[1]}x{rgb.shape[0]} and depth "
+                       f"{depth_mm.shape[1]}x{depth_mm.shape[0]} sizes disagree")
+    if (depth_mm.shape[1], depth_mm.shape[0]) != (width, height):
+        raise BadFrame(f"image size {depth_mm.shape[1]}x{depth_mm.shape[0]} is not the "
+                       f"camera_info's {width}x{height}")
+
+
+def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray,
+                        depth_mm: np.ndarray, camera_matrix: np.ndarray,
+                        segmentation: SegmentationSettings = DEFAULT_SEGMENTATION,
+                        fitting: FitSettings = DEFAULT_FITTING) -> Detection:
+    camera = cell.cameras[camera_name]
+    check_frame(rgb, depth_mm, camera.width_px, camera.height_px)
+    camera_pose = camera.extrinsics.matrix
+    raw_points = world_points(np.asarray(depth_mm, dtype=float) / 1000.0, camera_matrix,
+                              camera_pose)
+    points = world_points(filtered_depth_m(depth_mm), camera_matrix, camera_pose)
+    bin_name = camera.looks_at_bin
+    description = cell.bins[bin_name]
+    estimate = detect_bin(raw_points, description)
+    detection = Detection(bins={bin_name: estimate})
+    faces = segment_faces(points, rgb, estimate.pose, description, segmentation)
+    detection.faces = len(faces)
+    valid = points.reshape(-1, 3)
+    valid = valid[np.all(np.isfinite(valid), axis=1)]
+    models = list(cell.objects.values())
+    cup_radius = cell.arm.end_effector.cup_radius_m
+    for face in faces:
+        fit = fit_face(face, models, valid, fitting)
+        if fit is None:
+            continue
+        detection.objects.append(fit)
+    detection.objects = _unique_objects(detection.objects)
+    for fit in detection.objects:
+        reason = _unreachable(cell, estimate, fit)
+        if reason:
+            detection.rejected.append(f"{fit.model.name}: {reason}")
+            continue
+        pick = pick_on_face(fit, camera_pose[:3, 3], camera.fx_px, cup_radius)
+        if pick is None:
+            detection.rejected.append(f"{fit.model.name}: no flat spot as large as the cup")
+            continue
+        detection.picks.append(pick)
+    detection.picks = _ordered(detection.picks, detection.objects)
+    return detection
+
+
+def _unique_objects(fits: list[ObjectFit]) -> list[ObjectFit]:
+    """Two faces of one object give two fits: keep the better (larger face, then fitness)."""
+    kept: list[ObjectFit] = []
+    for fit in sorted(fits, key=lambda f: (-len(f.face.pixels), -f.fitness)):
+        if all(np.linalg.norm(fit.pose_world[:3, 3] - k.pose_world[:3, 3])
+               > 0.5 * min(fit.model.size_m) for k in kept):
+            kept.append(fit)
+    return kept
+
+
+def _unreachable(cell: CellDescription, estimate: BinEstimate, fit: ObjectFit) -> str:
+    centre = fit.rectangle.centre_world
+    tilt = np.degrees(np.arccos(np.clip(fit.face.normal_world[2], -1, 1)))
+    if tilt > MAX_FACE_TILT_DEG:
+        return f"face tilted {tilt:.0f} deg (> {MAX_FACE_TILT_DEG:.0f})"
+    inner, outer = cell.reach_annulus_m
+    radius = float(np.hypot(centre[0], centre[1]))
+    if not inner <= radius <= outer:
+        return f"outside the reachable annulus ({radius:.2f} m from the base)"
+    local = transform_points(invert(estimate.pose.matrix), centre[None])[0]
+    length, width, _ = estimate.pose.inner_size_m
+    clearance = min(length / 2 - abs(local[0]), width / 2 - abs(local[1]))
+    tool = cell.arm.end_effector
+    if clearance < tool.cup_radius_m + 0.005:
+        return f"face centre {1000 * clearance:.0f} mm from a wall"
+    return ""
+
+
+def _ordered(picks: list[Pick], objects: list[ObjectFit]) -> list[Pick]:
+    centres = np.array([o.pose_world[:3, 3] for o in objects]) if objects else np.zeros((0, 3))
+
+    def neighbours(pick: Pick) -> int:
+        distance = np.linalg.norm(centres - pick.fit.pose_world[:3, 3], axis=1)
+        return int(np.sum((distance > 1e-6) & (distance < NEIGHBOUR_RADIUS_M)))
+
+    return sorted(picks, key=lambda p: (-round(p.fit.face.mean_z_m / Z_TIE_M),
+                                        neighbours(p), p.offset_from_centre_m))

@@ -1,0 +1,60 @@
+"""Pick points (the warehouse pipeline): on a registered object's flat face, the point with a
+flat neighbourhood as large as the cup, closest to the face centre (less torque on the seal),
+approached along the face normal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception_node.model_fit import ObjectFit
+
+
+@dataclass(frozen=True)
+class Pick:
+    fit: ObjectFit
+    tool_pose_world: np.ndarray  # (4, 4): tool z along -normal (into the face), at the face
+    clearance_m: float  # flat face around the pick point, radius [m]
+    offset_from_centre_m: float
+
+
+def pick_on_face(fit: ObjectFit, camera_position_world: np.ndarray, focal_px: float,
+                 cup_radius_m: float, margin_m: float = 0.004) -> Pick | None:
+    """None when no point of the face has the cup's flat neighbourhood."""
+    face = fit.face
+    mask = np.zeros(face.mask.shape, dtype=np.uint8)
+    mask[face.pixels[:, 0], face.pixels[:, 1]] = 1
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    distance_px = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+    metres_per_px = np.linalg.norm(face.centroid_world - camera_position_world) / focal_px
+    # Foreshortening: a tilted face looks narrower across its tilt.
+    cos_tilt = abs(float(face.normal_world @ (camera_position_world - face.centroid_world))
+                   / np.linalg.norm(camera_position_world - face.centroid_world))
+    needed_px = (cup_radius_m + margin_m) / (metres_per_px / max(cos_tilt, 0.3))
+    rows, cols = np.nonzero(distance_px >= needed_px)
+    if len(rows) == 0:
+        return None
+    centre = fit.rectangle.centre_world
+    points = np.zeros((len(rows), 3))
+    index = {tuple(p): k for k, p in enumerate(face.pixels.tolist())}
+    known = np.array([index.get((r, c), -1) for r, c in zip(rows, cols, strict=True)])
+    rows, cols, known = rows[known >= 0], cols[known >= 0], known[known >= 0]
+    if len(known) == 0:
+        return None
+    points = face.points_world[known]
+    n = face.normal_world
+    on_plane = points - np.outer((points - centre) @ n, n)
+    best = int(np.argmin(np.linalg.norm(on_plane - centre, axis=1)))
+    position = on_plane[best]
+    tool = np.eye(4)
+    z_axis = -n
+    x_axis = fit.rectangle.long_axis_world
+    tool[:3, 0] = x_axis
+    tool[:3, 1] = np.cross(z_axis, x_axis)
+    tool[:3, 2] = z_axis
+    tool[:3, 3] = position
+    clearance = float(distance_px[rows[best], cols[best]] * metres_per_px)
+    return Pick(fit, tool, clearance, float(np.linalg.norm(position - centre)))

@@ -1,0 +1,150 @@
+"""Segmentation of object faces in a bin from aligned color and depth.
+
+Region growing in the image (the puzzle system's face finding): depth is median filtered, and
+pixels inside the bin and above its floor are split wherever color changes (objects and their
+differently lit faces), depth jumps, or depth is missing; each connected region is a candidate.
+A region that one plane fits (SVD, one outlier-rejection pass) with a small residual is a face;
+one that no plane fits (two faces joined through a gap in the edges, or a cylinder's top and
+side) is split by RANSAC plane extraction (open3d ``segment_plane``), keeping each plane's
+largest connected part. Only flat faces are returned: the faces a suction cup seals on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d
+
+from cell_core.description import BinDescription, BinPose
+from cell_core.poses import invert, transform_points
+
+
+@dataclass(frozen=True)
+class SegmentationSettings:
+    color_edge: float = 25.0  # RGB distance between neighbours that separates regions
+    depth_edge_m: float = 0.012  # 3D distance between neighbours that separates regions
+    min_pixels: int = 40
+    max_plane_rms_m: float = 0.002
+    ransac_distance_m: float = 0.003
+    max_planes_per_region: int = 4
+    wall_margin_m: float = 0.004  # inside the inner walls by this much
+    floor_margin_m: float = 0.008  # above the floor top by this much
+
+
+@dataclass(frozen=True)
+class Face:
+    pixels: np.ndarray  # (N, 2) rows, cols
+    points_world: np.ndarray  # (N, 3) inliers of the plane
+    normal_world: np.ndarray  # (3,) unit, pointing up (toward the camera side)
+    centroid_world: np.ndarray  # (3,)
+    rms_m: float
+    mean_rgb: np.ndarray  # (3,)
+    mask: np.ndarray  # (H, W) bool
+
+    @property
+    def mean_z_m(self) -> float:
+        return float(self.centroid_world[2])
+
+
+def inside_bin(points_world: np.ndarray, bin_pose: BinPose, description: BinDescription,
+               settings: SegmentationSettings) -> np.ndarray:
+    """(H, W) bool: inside the bin's inner walls and above its floor."""
+    local = transform_points(invert(bin_pose.matrix), points_world.reshape(-1, 3))
+    local = local.reshape(points_world.shape)
+    length, width, height = bin_pose.inner_size_m
+    with np.errstate(invalid="ignore"):
+        return ((np.abs(local[..., 0]) < length / 2 - settings.wall_margin_m)
+                & (np.abs(local[..., 1]) < width / 2 - settings.wall_margin_m)
+                & (local[..., 2] > description.floor_thickness_m + settings.floor_margin_m)
+                & (local[..., 2] < description.floor_thickness_m + height + 0.3))
+
+
+def edges(points_world: np.ndarray, rgb: np.ndarray, settings: SegmentationSettings):
+    """(H, W) bool: a pixel that differs from its right or lower neighbour."""
+    color = rgb.astype(np.float32)
+    edge = np.zeros(rgb.shape[:2], dtype=bool)
+    for axis in (0, 1):
+        color_step = np.linalg.norm(np.diff(color, axis=axis), axis=-1)
+        with np.errstate(invalid="ignore"):
+            depth_step = np.linalg.norm(np.diff(points_world, axis=axis), axis=-1)
+            step = (color_step > settings.color_edge) | ~(depth_step <= settings.depth_edge_m)
+        if axis == 0:
+            edge[:-1] |= step
+        else:
+            edge[:, :-1] |= step
+    return edge
+
+
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """(normal up, centroid, rms, inlier mask) of a least-squares plane, refit once without
+    points beyond 2.5 sigma."""
+    keep = np.ones(len(points), dtype=bool)
+    for _ in range(2):
+        centroid = points[keep].mean(axis=0)
+        _, _, vt = np.linalg.svd(points[keep] - centroid, full_matrices=False)
+        normal = vt[2] if vt[2][2] >= 0 else -vt[2]
+        distance = (points - centroid) @ normal
+        rms = float(np.sqrt(np.mean(distance[keep] ** 2)))
+        keep = np.abs(distance) < max(2.5 * rms, 1e-4)
+    return normal, centroid, rms, keep
+
+
+def _face(points_world, rgb, mask, settings) -> Face | None:
+    rows, cols = np.nonzero(mask)
+    points = points_world[rows, cols]
+    normal, centroid, rms, keep = fit_plane(points)
+    if rms > settings.max_plane_rms_m or keep.sum() < settings.min_pixels:
+        return None
+    return Face(np.stack([rows, cols], axis=1)[keep], points[keep], normal,
+                points[keep].mean(axis=0), rms, rgb[rows, cols].mean(axis=0), mask)
+
+
+def _largest_component(mask: np.ndarray) -> np.ndarray:
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8),
+                                                              connectivity=4)
+    if count <= 1:
+        return np.zeros_like(mask)
+    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+
+
+def _split_planes(points_world, rgb, mask, settings) -> list[Face]:
+    faces = []
+    remaining = mask.copy()
+    for _ in range(settings.max_planes_per_region):
+        rows, cols = np.nonzero(remaining)
+        if len(rows) < settings.min_pixels:
+            break
+        cloud = open3d.geometry.PointCloud(
+            open3d.utility.Vector3dVector(points_world[rows, cols]))
+        _, inliers = cloud.segment_plane(settings.ransac_distance_m, 3, 200)
+        plane = np.zeros_like(mask)
+        plane[rows[inliers], cols[inliers]] = True
+        part = _largest_component(plane)
+        if part.sum() < settings.min_pixels:
+            break
+        face = _face(points_world, rgb, part, settings)
+        if face is not None:
+            faces.append(face)
+        remaining &= ~part
+    return faces
+
+
+def segment_faces(points_world: np.ndarray, rgb: np.ndarray, bin_pose: BinPose,
+                  description: BinDescription,
+                  settings: SegmentationSettings = SegmentationSettings()) -> list[Face]:
+    """Flat faces in the bin. ``points_world`` should come from median-filtered depth."""
+    valid = np.all(np.isfinite(points_world), axis=-1)
+    region = valid & inside_bin(points_world, bin_pose, description, settings)
+    region &= ~edges(points_world, rgb, settings)
+    count, labels = cv2.connectedComponents(region.astype(np.uint8), connectivity=4)
+    faces = []
+    for label in range(1, count):
+        mask = labels == label
+        if mask.sum() < settings.min_pixels:
+            continue
+        face = _face(points_world, rgb, mask, settings)
+        faces.extend([face] if face is not None else
+                     _split_planes(points_world, rgb, mask, settings))
+    return faces
