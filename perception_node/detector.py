@@ -16,7 +16,7 @@ from cell_core.description import CellDescription
 from cell_core.errors import CellError
 from cell_core.poses import invert, transform_points
 from perception_node.bin_detection import BinEstimate, detect_bin
-from perception_node.model_fit import FitSettings, ObjectFit, fit_face
+from perception_node.model_fit import CameraView, FitSettings, ObjectFit, fit_face
 from perception_node.pick_point import Pick, pick_on_face
 from perception_node.point_cloud import filtered_depth_m, world_points
 from perception_node.segmentation import SegmentationSettings, segment_faces
@@ -59,7 +59,9 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     camera_pose = camera.extrinsics.matrix
     raw_points = world_points(np.asarray(depth_mm, dtype=float) / 1000.0, camera_matrix,
                               camera_pose)
-    points = world_points(filtered_depth_m(depth_mm), camera_matrix, camera_pose)
+    depth_m = filtered_depth_m(depth_mm)
+    points = world_points(depth_m, camera_matrix, camera_pose)
+    view = CameraView(camera_matrix, camera_pose, depth_m)
     bin_name = camera.looks_at_bin
     description = cell.bins[bin_name]
     estimate = detect_bin(raw_points, description)
@@ -71,7 +73,7 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     models = list(cell.objects.values())
     cup_radius = cell.arm.end_effector.cup_radius_m
     for face in faces:
-        fit = fit_face(face, models, valid, fitting)
+        fit = fit_face(face, models, valid, view, fitting)
         if fit is None:
             continue
         detection.objects.append(fit)

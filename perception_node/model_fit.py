@@ -11,6 +11,7 @@ fitness and inlier RMSE are reported; poor fits are rejected.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -28,6 +29,34 @@ class FitSettings:
     icp_max_distance_m: float = 0.006
     min_fitness: float = 0.6
     max_icp_rmse_m: float = 0.004
+    min_visible_area: float = 0.3  # of the model face, when a side is hidden
+    max_candidates: int = 4
+    min_support: float = 0.4
+    max_violation: float = 0.1
+
+
+DEFAULT_SETTINGS = FitSettings()
+
+
+@dataclass(frozen=True, eq=False)
+class CameraView:
+    """What the camera saw, for checking a pose against it."""
+
+    camera_matrix: np.ndarray  # (3, 3)
+    pose_world: np.ndarray  # (4, 4) T_world_optical
+    depth_m: np.ndarray  # (H, W), 0 = invalid
+
+    @functools.cached_property
+    def depth_near_m(self) -> np.ndarray:
+        """Closest valid depth in each 3x3 neighbourhood (0 where none is valid)."""
+        masked = np.where(self.depth_m > 0, self.depth_m, np.inf).astype(np.float32)
+        near = cv2.erode(masked, np.ones((3, 3), np.uint8))
+        return np.where(np.isfinite(near), near, 0.0)
+
+    @functools.cached_property
+    def depth_far_m(self) -> np.ndarray:
+        """Farthest depth in each 3x3 neighbourhood (0 where none is valid)."""
+        return cv2.dilate(self.depth_m.astype(np.float32), np.ones((3, 3), np.uint8))
 
 
 @dataclass(frozen=True)
@@ -94,10 +123,11 @@ def _candidate_faces(model: ObjectModel):
     return faces
 
 
-def surface_samples(model: ObjectModel, spacing_m: float = 0.004) -> np.ndarray:
-    """Points on the model's surface in its own frame (for ICP)."""
+@functools.lru_cache(maxsize=64)
+def surface_samples(model: ObjectModel, spacing_m: float = 0.004):
+    """(points, outward normals) on the model's surface in its own frame."""
     half = np.array(model.size_m) / 2
-    points = []
+    points, normals = [], []
     if model.shape == "box":
         for k in range(3):
             i, j = [a for a in range(3) if a != k]
@@ -107,57 +137,180 @@ def surface_samples(model: ObjectModel, spacing_m: float = 0.004) -> np.ndarray:
             for sign in (-1, 1):
                 p = np.zeros((ga.size, 3))
                 p[:, i], p[:, j], p[:, k] = ga.ravel(), gb.ravel(), sign * half[k]
+                n = np.zeros_like(p)
+                n[:, k] = sign
                 points.append(p)
+                normals.append(n)
     else:
         r = model.radius_m
-        for z in (-half[2], half[2]):
+        for sign in (-1, 1):
             rr, tt = np.meshgrid(np.arange(0, r + 1e-9, spacing_m),
                                  np.linspace(0, 2 * np.pi, 64, endpoint=False))
-            points.append(np.stack([rr.ravel() * np.cos(tt.ravel()),
-                                    rr.ravel() * np.sin(tt.ravel()),
-                                    np.full(rr.size, z)], axis=1))
+            p = np.stack([rr.ravel() * np.cos(tt.ravel()), rr.ravel() * np.sin(tt.ravel()),
+                          np.full(rr.size, sign * half[2])], axis=1)
+            n = np.zeros_like(p)
+            n[:, 2] = sign
+            points.append(p)
+            normals.append(n)
         zz, tt = np.meshgrid(np.arange(-half[2], half[2] + 1e-9, spacing_m),
                              np.linspace(0, 2 * np.pi, int(2 * np.pi * r / spacing_m)))
-        points.append(np.stack([r * np.cos(tt.ravel()), r * np.sin(tt.ravel()), zz.ravel()],
-                               axis=1))
-    return np.concatenate(points)
+        radial = np.stack([np.cos(tt.ravel()), np.sin(tt.ravel()), np.zeros(tt.size)], axis=1)
+        p = radial * r
+        p[:, 2] = zz.ravel()
+        points.append(p)
+        normals.append(radial)
+    return np.concatenate(points), np.concatenate(normals)
 
 
-def _initial_pose(rect: FaceRectangle, model: ObjectModel, face_axis, long_axis, short_axis):
+@functools.lru_cache(maxsize=64)
+def _model_cloud(model: ObjectModel):
+    points, normals = surface_samples(model)
+    cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points))
+    cloud.normals = open3d.utility.Vector3dVector(normals)
+    return cloud
+
+
+def occluded_sides(rect: FaceRectangle, scene_points_world: np.ndarray,
+                   strip_m: float = 0.015, above_m: float = 0.008) -> dict[str, bool]:
+    """Which sides of the visible rectangle are cut by something lying on top of the face:
+    scene points just outside that side that stand above the face plane."""
+    relative = scene_points_world - rect.centre_world
+    u = relative @ rect.long_axis_world
+    v = relative @ rect.short_axis_world
+    height = relative @ rect.normal_world
+    near = np.abs(height) < 0.3
+    result = {}
+    for name, along, across, half, other_half in (
+            ("+u", u, v, rect.long_m / 2, rect.short_m / 2),
+            ("-u", -u, v, rect.long_m / 2, rect.short_m / 2),
+            ("+v", v, u, rect.short_m / 2, rect.long_m / 2),
+            ("-v", -v, u, rect.short_m / 2, rect.long_m / 2)):
+        strip = near & (along > half + 0.002) & (along < half + strip_m) & \
+            (np.abs(across) < other_half)
+        result[name] = bool(strip.sum() >= 5 and np.percentile(height[strip], 70) > above_m)
+    return result
+
+
+def _axis_match(observed_m: float, model_m: float, plus: bool, minus: bool, tolerance_m: float):
+    """(error, centre shift along the axis) when the model side fits what is seen, else None.
+    An occluded side may hide part of the face, so the face may be longer there."""
+    error = abs(observed_m - model_m)
+    if not plus and not minus or error <= tolerance_m / 2:
+        return (error, 0.0) if error <= tolerance_m else None
+    if observed_m > model_m + tolerance_m:
+        return None
+    # A hidden part: plausible, but the less has to be hidden, the better.
+    hidden_error = max(observed_m - model_m, 0.0) + 0.25 * max(model_m - observed_m, 0.0)
+    if plus and minus:
+        return hidden_error, 0.0  # both ends hidden: centred on what is seen
+    shift = (model_m - observed_m) / 2
+    return hidden_error, (shift if plus else -shift)
+
+
+def match_face(rect: FaceRectangle, occluded: dict[str, bool], model: ObjectModel,
+               settings: FitSettings) -> list[tuple]:
+    """Every (error, face axis, axis along u, axis along v, shift_u, shift_v) of the model's
+    faces that fits what is seen."""
+    matches = []
+    for long_m, short_m, k, i, j in _candidate_faces(model):
+        for (along_u, size_u), (along_v, size_v) in (((i, long_m), (j, short_m)),
+                                                     ((j, short_m), (i, long_m))):
+            mu = _axis_match(rect.long_m, size_u, occluded["+u"], occluded["-u"],
+                             settings.size_tolerance_m)
+            mv = _axis_match(rect.short_m, size_v, occluded["+v"], occluded["-v"],
+                             settings.size_tolerance_m)
+            if mu is None or mv is None:
+                continue
+            if rect.long_m * rect.short_m < settings.min_visible_area * size_u * size_v:
+                continue
+            matches.append((mu[0] + mv[0], k, along_u, along_v, mu[1], mv[1]))
+    return matches
+
+
+def _initial_pose(rect: FaceRectangle, model: ObjectModel, face_axis, axis_u, axis_v,
+                  shift_u, shift_v):
     rotation = np.zeros((3, 3))
     rotation[:, face_axis] = rect.normal_world
-    rotation[:, long_axis] = rect.long_axis_world
-    rotation[:, short_axis] = rect.short_axis_world
+    rotation[:, axis_u] = rect.long_axis_world
+    rotation[:, axis_v] = rect.short_axis_world
     if np.linalg.det(rotation) < 0:
-        rotation[:, short_axis] *= -1
+        rotation[:, axis_v] *= -1
+    centre = rect.centre_world + shift_u * rect.long_axis_world + shift_v * rect.short_axis_world
     pose = np.eye(4)
     pose[:3, :3] = rotation
-    pose[:3, 3] = rect.centre_world - rect.normal_world * model.size_m[face_axis] / 2
-    return pose
+    pose[:3, 3] = centre - rect.normal_world * model.size_m[face_axis] / 2
+    return pose, centre
 
 
-def fit_face(face: Face, models, scene_points_world: np.ndarray,
-             settings: FitSettings = FitSettings()) -> ObjectFit | None:
-    """The best catalogue match for a face, refined by ICP against the scene points near it;
-    None when no model matches or the fit is poor."""
+def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraView,
+             settings: FitSettings = DEFAULT_SETTINGS) -> ObjectFit | None:
+    """The catalogue object this face most plausibly belongs to, posed and refined; None when
+    no model fits. Candidates (model, which face, which way round, where a hidden side may
+    extend) are tried best size match first; each is refined by ICP and then verified against
+    the depth image: the model's camera-facing surface must be seen where it would be
+    (support), and the camera must not see through it (violation)."""
     rect = face_rectangle(face)
+    occluded = occluded_sides(rect, scene_points_world)
     observed = chroma(face.mean_rgb)
-    best = None
+    candidates = []
     for model in models:
         if np.linalg.norm(observed - chroma(model.color_rgb)) > settings.chroma_tolerance:
             continue
-        for long_m, short_m, k, i, j in _candidate_faces(model):
-            error = max(abs(long_m - rect.long_m), abs(short_m - rect.short_m))
-            if error <= settings.size_tolerance_m and (best is None or error < best[0]):
-                best = (error, model, k, i, j)
+        candidates += [(match, model) for match in match_face(rect, occluded, model, settings)]
+    candidates.sort(key=lambda c: c[0][0])
+    best = None
+    for (error, k, axis_u, axis_v, shift_u, shift_v), model in \
+            candidates[:settings.max_candidates]:
+        pose, _ = _initial_pose(rect, model, k, axis_u, axis_v, shift_u, shift_v)
+        pose, fitness, rmse = _refine(pose, model, scene_points_world, settings)
+        if fitness < settings.min_fitness or rmse > settings.max_icp_rmse_m:
+            continue
+        support, violation = depth_consistency(model, pose, view)
+        if support < settings.min_support or violation > settings.max_violation:
+            continue
+        score = support - 3.0 * violation - error / settings.size_tolerance_m * 0.1
+        if best is None or score > best[0]:
+            best = (score, model, pose, k, axis_u, axis_v, fitness, rmse, error)
     if best is None:
         return None
-    error, model, k, i, j = best
-    pose = _initial_pose(rect, model, k, i, j)
-    pose, fitness, rmse = _refine(pose, model, scene_points_world, settings)
-    if fitness < settings.min_fitness or rmse > settings.max_icp_rmse_m:
-        return None
-    return ObjectFit(model, pose, face, rect, k, fitness, rmse, error)
+    _, model, pose, k, axis_u, axis_v, fitness, rmse, error = best
+    # The face as the model has it, where the refined pose puts it.
+    normal = pose[:3, k] * np.sign(pose[:3, k] @ rect.normal_world)
+    face_centre = pose[:3, 3] + normal * model.size_m[k] / 2
+    refined_rect = FaceRectangle(face_centre, pose[:3, axis_u], np.cross(normal, pose[:3, axis_u]),
+                                 normal, model.size_m[axis_u], model.size_m[axis_v])
+    return ObjectFit(model, pose, face, refined_rect, k, fitness, rmse, error)
+
+
+def depth_consistency(model: ObjectModel, pose: np.ndarray, view: CameraView):
+    """(support, violation): shares of the model's camera-facing surface samples whose pixel
+    shows a depth within 8 mm of theirs, or more than 15 mm behind them."""
+    points, normals = surface_samples(model)
+    points_world = points @ pose[:3, :3].T + pose[:3, 3]
+    normals_world = normals @ pose[:3, :3].T
+    camera = view.pose_world[:3, 3]
+    facing = np.einsum("ij,ij->i", camera - points_world, normals_world) > 0
+    optical = (points_world[facing] - camera) @ view.pose_world[:3, :3]
+    if len(optical) == 0:
+        return 0.0, 1.0
+    k = view.camera_matrix
+    u = np.round(k[0, 0] * optical[:, 0] / optical[:, 2] + k[0, 2]).astype(int)
+    v = np.round(k[1, 1] * optical[:, 1] / optical[:, 2] + k[1, 2]).astype(int)
+    height, width = view.depth_m.shape
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    near = np.zeros(len(u))
+    far = np.zeros(len(u))
+    near[inside] = view.depth_near_m[v[inside], u[inside]]
+    far[inside] = view.depth_far_m[v[inside], u[inside]]
+    seen = far > 0
+    if not seen.any():
+        return 0.0, 1.0
+    expected = optical[seen, 2]
+    # Within one pixel of where a sample projects (silhouettes, rounding): the closest and
+    # farthest depth there bracket what the camera could have seen of it.
+    support = (near[seen] - 0.008 <= expected) & (expected <= far[seen] + 0.008)
+    violation = near[seen] > expected + 0.015
+    return float(np.mean(support)), float(np.mean(violation))
 
 
 def _refine(pose: np.ndarray, model: ObjectModel, scene_points_world: np.ndarray,
@@ -170,8 +323,7 @@ def _refine(pose: np.ndarray, model: ObjectModel, scene_points_world: np.ndarray
     if inside.sum() < 30:
         return pose, 0.0, float("inf")
     source = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(local[inside]))
-    target = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(surface_samples(model)))
-    target.estimate_normals(open3d.geometry.KDTreeSearchParamHybrid(radius=0.01, max_nn=12))
+    target = _model_cloud(model)
     result = open3d.pipelines.registration.registration_icp(
         source, target, settings.icp_max_distance_m, np.eye(4),
         open3d.pipelines.registration.TransformationEstimationPointToPlane(),
