@@ -8,6 +8,7 @@ and the spade projects' neighbour count (fewer neighbours first) as tie-breaks.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,13 +20,14 @@ from perception_node.bin_detection import BinEstimate, detect_bin
 from perception_node.model_fit import CameraView, FitSettings, ObjectFit, fit_face
 from perception_node.pick_point import Pick, pick_on_face
 from perception_node.point_cloud import filtered_depth_m, world_points
-from perception_node.segmentation import SegmentationSettings, segment_faces
+from perception_node.segmentation import SegmentationSettings, inside_bin, segment_faces
 
 MAX_FACE_TILT_DEG = 35.0  # the suction cup's seal tolerates 15 deg; the arm tilts the rest
 Z_TIE_M = 0.01  # faces within this height count as equally high
 NEIGHBOUR_RADIUS_M = 0.08
 DEFAULT_SEGMENTATION = SegmentationSettings()
 DEFAULT_FITTING = FitSettings()
+NEAR_BIN = SegmentationSettings(wall_margin_m=-0.03, floor_margin_m=-0.03)
 
 
 class BadFrame(CellError):
@@ -68,9 +70,11 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     detection = Detection(bins={bin_name: estimate})
     faces = segment_faces(points, rgb, estimate.pose, description, segmentation)
     detection.faces = len(faces)
-    valid = points.reshape(-1, 3)
-    valid = valid[np.all(np.isfinite(valid), axis=1)]
+    # The scene near the bin (its walls and floor included): what occludes and supports.
+    near_bin = inside_bin(points, estimate.pose, description, NEAR_BIN)
+    valid = points[near_bin & np.all(np.isfinite(points), axis=-1)]
     models = list(cell.objects.values())
+    fitting = dataclasses.replace(fitting, floor_z_m=description.floor_thickness_m)
     cup_radius = cell.arm.end_effector.cup_radius_m
     for face in faces:
         fit = fit_face(face, models, valid, view, fitting)

@@ -33,6 +33,10 @@ class FitSettings:
     max_candidates: int = 4
     min_support: float = 0.4
     max_violation: float = 0.1
+    max_disc_fill: float = 0.9
+    min_box_fill: float = 0.88
+    floor_z_m: float = 0.01  # nothing rests below the bin floor's top
+    floor_tolerance_m: float = 0.006
 
 
 DEFAULT_SETTINGS = FitSettings()
@@ -67,6 +71,7 @@ class FaceRectangle:
     normal_world: np.ndarray
     long_m: float
     short_m: float
+    fill: float = 1.0  # convex hull area / rectangle area: ~0.785 for a disc, ~1 for a box face
 
 
 @dataclass(frozen=True)
@@ -101,7 +106,9 @@ def face_rectangle(face: Face) -> FaceRectangle:
         u2 = np.array([-u2[1], u2[0]])
     long_axis = u2[0] * e1 + u2[1] * e2
     centre = face.centroid_world + cx * e1 + cy * e2
-    return FaceRectangle(centre, long_axis, np.cross(n, long_axis), n, float(w), float(h))
+    hull_area = cv2.contourArea(cv2.convexHull(flat))
+    fill = float(hull_area / max(w * h, 1e-12))
+    return FaceRectangle(centre, long_axis, np.cross(n, long_axis), n, float(w), float(h), fill)
 
 
 def chroma(rgb) -> np.ndarray:
@@ -197,7 +204,7 @@ def _axis_match(observed_m: float, model_m: float, plus: bool, minus: bool, tole
     error = abs(observed_m - model_m)
     if not plus and not minus or error <= tolerance_m / 2:
         return (error, 0.0) if error <= tolerance_m else None
-    if observed_m > model_m + tolerance_m:
+    if observed_m > model_m + tolerance_m or observed_m < 0.5 * model_m:
         return None
     # A hidden part: plausible, but the less has to be hidden, the better.
     hidden_error = max(observed_m - model_m, 0.0) + 0.25 * max(model_m - observed_m, 0.0)
@@ -212,6 +219,11 @@ def match_face(rect: FaceRectangle, occluded: dict[str, bool], model: ObjectMode
     """Every (error, face axis, axis along u, axis along v, shift_u, shift_v) of the model's
     faces that fits what is seen."""
     matches = []
+    whole = not any(occluded.values())
+    if whole and model.shape == "cylinder" and rect.fill > settings.max_disc_fill:
+        return matches  # a whole disc's hull fills pi/4 of its square
+    if whole and model.shape == "box" and rect.fill < settings.min_box_fill:
+        return matches
     for long_m, short_m, k, i, j in _candidate_faces(model):
         for (along_u, size_u), (along_v, size_v) in (((i, long_m), (j, short_m)),
                                                      ((j, short_m), (i, long_m))):
@@ -265,6 +277,8 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
         pose, fitness, rmse = _refine(pose, model, scene_points_world, settings)
         if fitness < settings.min_fitness or rmse > settings.max_icp_rmse_m:
             continue
+        if lowest_z_m(model, pose) < settings.floor_z_m - settings.floor_tolerance_m:
+            continue  # it would be in the floor: not this object, or not this way round
         support, violation = depth_consistency(model, pose, view)
         if support < settings.min_support or violation > settings.max_violation:
             continue
@@ -280,6 +294,18 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
     refined_rect = FaceRectangle(face_centre, pose[:3, axis_u], np.cross(normal, pose[:3, axis_u]),
                                  normal, model.size_m[axis_u], model.size_m[axis_v])
     return ObjectFit(model, pose, face, refined_rect, k, fitness, rmse, error)
+
+
+def lowest_z_m(model: ObjectModel, pose: np.ndarray) -> float:
+    """World z of the posed model's lowest point."""
+    half = np.array(model.size_m) / 2
+    rotation = pose[:3, :3]
+    if model.shape == "cylinder":
+        axis_z = abs(rotation[2, 2])
+        reach = axis_z * half[2] + np.sqrt(max(1.0 - axis_z**2, 0.0)) * model.radius_m
+    else:
+        reach = float(np.abs(rotation[2, :]) @ half)
+    return float(pose[2, 3] - reach)
 
 
 def depth_consistency(model: ObjectModel, pose: np.ndarray, view: CameraView):
@@ -327,7 +353,7 @@ def _refine(pose: np.ndarray, model: ObjectModel, scene_points_world: np.ndarray
     result = open3d.pipelines.registration.registration_icp(
         source, target, settings.icp_max_distance_m, np.eye(4),
         open3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        open3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30))
+        open3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=20))
     # result maps scene (in the initial object frame) to the model: T_object_initial.
     refined = pose @ np.linalg.inv(result.transformation)
     return refined, float(result.fitness), float(result.inlier_rmse)
