@@ -11,6 +11,7 @@ fitness and inlier RMSE are reported; poor fits are rejected.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -35,6 +36,7 @@ class FitSettings:
     max_violation: float = 0.1
     max_disc_fill: float = 0.9
     min_box_fill: float = 0.88
+    boundary_px: float = 1.0  # face pixels lost at each side to edges and filtering
     floor_z_m: float = 0.01  # nothing rests below the bin floor's top
     floor_tolerance_m: float = 0.006
 
@@ -261,8 +263,12 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
     extend) are tried best size match first; each is refined by ICP and then verified against
     the depth image: the model's camera-facing surface must be seen where it would be
     (support), and the camera must not see through it (violation)."""
-    rect = face_rectangle(face)
-    occluded = occluded_sides(rect, scene_points_world)
+    seen = face_rectangle(face)
+    occluded = occluded_sides(seen, scene_points_world)
+    # Edges and the depth filter take about a pixel off every side of a face.
+    distance_m = float(np.linalg.norm(seen.centre_world - view.pose_world[:3, 3]))
+    grow = 2.0 * settings.boundary_px * distance_m / view.camera_matrix[0, 0]
+    rect = dataclasses.replace(seen, long_m=seen.long_m + grow, short_m=seen.short_m + grow)
     observed = chroma(face.mean_rgb)
     candidates = []
     for model in models:
