@@ -156,8 +156,8 @@ def main(argv=None) -> int:
             camera = cell.cameras["source_camera"]
             frame = frames["source_camera"]
             began = time.perf_counter()
-            detection = detect_bin_contents(cell, "source_camera", frame.rgb, frame.depth_mm,
-                                            camera.camera_matrix)
+            detection = detect_bin_contents(cell, "source_camera", frame.rgb,
+                                            frame.depth_mm / 1000.0, camera.camera_matrix)
             scores["latency_ms"].append(1000 * (time.perf_counter() - began))
 
             ideal = transform_points(camera.extrinsics.matrix, back_project(

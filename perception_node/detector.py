@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cell_core.camera_geometry import project
 from cell_core.description import CellDescription
 from cell_core.errors import CellError
 from cell_core.poses import invert, transform_points
@@ -28,6 +29,8 @@ NEIGHBOUR_RADIUS_M = 0.08
 DEFAULT_SEGMENTATION = SegmentationSettings()
 DEFAULT_FITTING = FitSettings()
 NEAR_BIN = SegmentationSettings(wall_margin_m=-0.03, floor_margin_m=-0.03)
+ABOVE_FLOOR = SegmentationSettings(wall_margin_m=0.01, floor_margin_m=0.015)
+EMPTY_BIN_PX = 60  # fewer pixels than this above the floor: nothing in the bin
 
 
 class BadFrame(CellError):
@@ -41,29 +44,38 @@ class Detection:
     picks: list[Pick] = field(default_factory=list)  # best first
     rejected: list[str] = field(default_factory=list)  # why faces were not picked
     faces: int = 0
+    occupied_px: int = 0  # bin pixels clearly above the floor: 0 means the bin looks empty
+    invalid_px: int = 0  # bin pixels without valid depth
+
+    @property
+    def empty(self) -> bool:
+        return self.occupied_px < EMPTY_BIN_PX
 
 
-def check_frame(rgb: np.ndarray, depth_mm: np.ndarray, width: int, height: int) -> None:
-    if rgb.shape[:2] != depth_mm.shape[:2]:
+def check_frame(rgb: np.ndarray, depth_m: np.ndarray, width: int, height: int) -> None:
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise BadFrame(f"color image has shape {rgb.shape}, not (H, W, 3)")
+    if rgb.shape[:2] != depth_m.shape[:2]:
         raise BadFrame(f"color {rgb.shape[1]}x{rgb.shape[0]} and depth "
-                       f"{depth_mm.shape[1]}x{depth_mm.shape[0]} sizes disagree")
-    if (depth_mm.shape[1], depth_mm.shape[0]) != (width, height):
-        raise BadFrame(f"image size {depth_mm.shape[1]}x{depth_mm.shape[0]} is not the "
+                       f"{depth_m.shape[1]}x{depth_m.shape[0]} sizes disagree")
+    if (depth_m.shape[1], depth_m.shape[0]) != (width, height):
+        raise BadFrame(f"image size {depth_m.shape[1]}x{depth_m.shape[0]} is not the "
                        f"camera_info's {width}x{height}")
 
 
 def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray,
-                        depth_mm: np.ndarray, camera_matrix: np.ndarray,
+                        depth_m: np.ndarray, camera_matrix: np.ndarray,
+                        image_size_px: tuple[int, int] | None = None,
                         segmentation: SegmentationSettings = DEFAULT_SEGMENTATION,
                         fitting: FitSettings = DEFAULT_FITTING) -> Detection:
     camera = cell.cameras[camera_name]
-    check_frame(rgb, depth_mm, camera.width_px, camera.height_px)
+    width, height = image_size_px or (camera.width_px, camera.height_px)
+    check_frame(rgb, depth_m, width, height)
     camera_pose = camera.extrinsics.matrix
-    raw_points = world_points(np.asarray(depth_mm, dtype=float) / 1000.0, camera_matrix,
-                              camera_pose)
-    depth_m = filtered_depth_m(depth_mm)
-    points = world_points(depth_m, camera_matrix, camera_pose)
-    view = CameraView(camera_matrix, camera_pose, depth_m)
+    raw_points = world_points(depth_m, camera_matrix, camera_pose)
+    filtered = filtered_depth_m(depth_m)
+    points = world_points(filtered, camera_matrix, camera_pose)
+    view = CameraView(camera_matrix, camera_pose, filtered)
     bin_name = camera.looks_at_bin
     description = cell.bins[bin_name]
     estimate = detect_bin(raw_points, description)
@@ -72,7 +84,13 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     detection.faces = len(faces)
     # The scene near the bin (its walls and floor included): what occludes and supports.
     near_bin = inside_bin(points, estimate.pose, description, NEAR_BIN)
-    valid = points[near_bin & np.all(np.isfinite(points), axis=-1)]
+    finite = np.all(np.isfinite(points), axis=-1)
+    valid = points[near_bin & finite]
+    detection.occupied_px = int(np.sum(inside_bin(points, estimate.pose, description,
+                                                  ABOVE_FLOOR) & finite))
+    rim_z_m = description.floor_thickness_m + estimate.pose.inner_size_m[2]
+    detection.invalid_px = int(np.sum(_bin_footprint(camera_matrix, camera_pose, estimate,
+                                                     rim_z_m, depth_m.shape) & ~finite))
     models = list(cell.objects.values())
     fitting = dataclasses.replace(fitting, floor_z_m=description.floor_thickness_m)
     cup_radius = cell.arm.end_effector.cup_radius_m
@@ -87,13 +105,29 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
         if reason:
             detection.rejected.append(f"{fit.model.name}: {reason}")
             continue
-        pick = pick_on_face(fit, camera_pose[:3, 3], camera.fx_px, cup_radius)
+        pick = pick_on_face(fit, camera_pose[:3, 3], camera_matrix[0, 0], cup_radius)
         if pick is None:
             detection.rejected.append(f"{fit.model.name}: no flat spot as large as the cup")
             continue
         detection.picks.append(pick)
     detection.picks = _ordered(detection.picks, detection.objects)
     return detection
+
+
+def _bin_footprint(camera_matrix, camera_pose, estimate: BinEstimate, rim_z_m: float,
+                   shape) -> np.ndarray:
+    """(H, W) bool: pixels inside the image of the bin's rim rectangle."""
+    import cv2
+
+    length, width, _ = estimate.pose.inner_size_m
+    corners = np.array([[sx * length / 2, sy * width / 2, rim_z_m]
+                        for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+    world = transform_points(estimate.pose.matrix, corners)
+    optical = transform_points(invert(camera_pose), world)
+    pixels = project(optical, camera_matrix).astype(np.int32)
+    mask = np.zeros(shape, dtype=np.uint8)
+    cv2.fillConvexPoly(mask, pixels, 1)
+    return mask.astype(bool)
 
 
 def _unique_objects(fits: list[ObjectFit]) -> list[ObjectFit]:

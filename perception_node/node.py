@@ -1,15 +1,323 @@
-"""perception_node: not built yet (issue 4). The entry point exists so the package layout, colcon
-install and `ros2 run pick_place_cell perception_node` are in place; it says so and exits."""
+"""perception_node: bins, objects and pick points from the RGB-D cameras, on request.
 
-import sys
+Thin rclpy wrapper around ``detect_bin_contents``. It subscribes to each camera's color, aligned
+depth and camera_info (never to the simulator's ground truth), keeps the latest color/depth pair
+per camera (paired by stamp), and answers a request on ``perception/detect`` with the first
+frame stamped at or after the request: picks, object poses and sizes, the bin's pose, a status
+and an annotated image, all stamped with the image time. Detection runs on one worker thread;
+callbacks only convert and queue. A request no fresh frame answers within its timeout gets a
+failure status. Interfaces: docs/interfaces.md.
+"""
 
-EXIT_NOT_IMPLEMENTED = 3
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cell_core.description import load_cell_description
+from cell_core.errors import CellError, MessageConversionError
+from cell_core.msg_to_numpy import (
+    camera_matrix_from_info,
+    depth_image_to_metres,
+    image_to_array,
+    time_to_seconds,
+)
+from cell_core.node_main import run_node
+from cell_core.numpy_to_msg import image_msg, key_values, matrix_to_pose_msg
+from cell_core.parameters import read_parameters
+from perception_node.annotate import annotate
+from perception_node.config import PARAMETERS, PerceptionConfig
+from perception_node.detector import Detection, detect_bin_contents
+
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+
+
+@dataclass
+class Frame:
+    stamp_s: float
+    rgb: np.ndarray | None = None
+    depth_m: np.ndarray | None = None
+
+    @property
+    def complete(self) -> bool:
+        return self.rgb is not None and self.depth_m is not None
+
+
+@dataclass
+class Request:
+    key: str
+    camera: str
+    not_before_s: float
+    received_wall_s: float
+    header: Header
+
+
+class PerceptionNode(Node):
+    def __init__(self):
+        super().__init__("perception_node")
+        self.config = PerceptionConfig(**read_parameters(self, PARAMETERS))
+        self.cell = load_cell_description(self.config.cell_description or None)
+        self._lock = threading.Lock()
+        self._frames: dict[str, Frame] = {}  # camera -> latest complete pair
+        self._partial: dict[str, Frame] = {}
+        self._info: dict[str, tuple] = {}  # camera -> (K, width, height)
+        self._pending: list[Request] = []
+        self._work: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        for name in self.cell.cameras:
+            self.create_subscription(Image, f"{name}/color/image_raw",
+                                     lambda m, n=name: self._on_image(n, m, "rgb"), IMAGE_QOS)
+            self.create_subscription(Image, f"{name}/aligned_depth_to_color/image_raw",
+                                     lambda m, n=name: self._on_image(n, m, "depth"), IMAGE_QOS)
+            self.create_subscription(CameraInfo, f"{name}/color/camera_info",
+                                     lambda m, n=name: self._on_info(n, m), RELIABLE_10)
+        self.create_subscription(Header, "perception/detect", self._on_request, RELIABLE_10)
+        self._picks_pub = self.create_publisher(PoseArray, "perception/picks", RELIABLE_10)
+        self._objects_pub = self.create_publisher(MarkerArray, "perception/objects", RELIABLE_10)
+        self._bins_pub = self.create_publisher(MarkerArray, "perception/bins", RELIABLE_10)
+        self._status_pub = self.create_publisher(DiagnosticStatus, "perception/status",
+                                                 RELIABLE_10)
+        self._annotated_pub = self.create_publisher(Image, "perception/annotated", IMAGE_QOS)
+        self.create_timer(0.05, self._expire)
+        self._worker = threading.Thread(target=self._run, name="perception", daemon=True)
+        self._worker.start()
+
+    # --- callbacks -------------------------------------------------------------------------
+    def _on_info(self, camera: str, msg: CameraInfo) -> None:
+        try:
+            k = camera_matrix_from_info(msg)
+        except MessageConversionError as error:
+            self.get_logger().warn(f"{camera}: bad camera_info: {error}", throttle_duration_sec=5)
+            return
+        with self._lock:
+            self._info[camera] = (k, int(msg.width), int(msg.height))
+
+    def _on_image(self, camera: str, msg: Image, kind: str) -> None:
+        stamp_s = time_to_seconds(msg.header.stamp)
+        try:
+            array = image_to_array(msg) if kind == "rgb" else depth_image_to_metres(msg)
+            if kind == "rgb" and msg.encoding not in ("rgb8", "bgr8"):
+                raise MessageConversionError(f"color encoding '{msg.encoding}' is not rgb8/bgr8")
+        except MessageConversionError as error:
+            self.get_logger().warn(f"{camera} {kind}: {error}", throttle_duration_sec=5)
+            return
+        with self._lock:
+            partial = self._partial.get(camera)
+            if partial is None or partial.stamp_s != stamp_s:
+                partial = Frame(stamp_s)
+                self._partial[camera] = partial
+            setattr(partial, "rgb" if kind == "rgb" else "depth_m", array)
+            if partial.complete:
+                self._frames[camera] = partial
+                del self._partial[camera]
+        self._dispatch()
+
+    def _on_request(self, msg: Header) -> None:
+        camera = self._camera_for(msg.frame_id)
+        key = f"{msg.stamp.sec}.{msg.stamp.nanosec:09d}"
+        if camera is None:
+            self._publish_status(key, msg, "error", f"frame_id {msg.frame_id!r} names no camera "
+                                 f"or bin; one of {', '.join(self.cell.cameras)} or "
+                                 f"{', '.join(self.cell.bins)}")
+            return
+        with self._lock:
+            self._pending.append(Request(key, camera, time_to_seconds(msg.stamp),
+                                         time.monotonic(), msg))
+        self._dispatch()
+
+    def _camera_for(self, name: str) -> str | None:
+        if name in self.cell.cameras:
+            return name
+        for camera_name, camera in self.cell.cameras.items():
+            if camera.looks_at_bin == (name or "source"):
+                return camera_name
+        return None
+
+    def _dispatch(self) -> None:
+        """Hand each pending request the first complete frame stamped at or after it."""
+        ready = []
+        with self._lock:
+            for request in list(self._pending):
+                frame = self._frames.get(request.camera)
+                if frame is not None and frame.stamp_s >= request.not_before_s:
+                    self._pending.remove(request)
+                    ready.append((request, frame, self._info.get(request.camera)))
+        for item in ready:
+            self._work.put(item)
+
+    def _expire(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            expired = [r for r in self._pending
+                       if now - r.received_wall_s > self.config.request_timeout_s]
+            for request in expired:
+                self._pending.remove(request)
+        for request in expired:
+            self._publish_status(request.key, request.header, "error",
+                                 f"no frame from {request.camera} stamped after the request "
+                                 f"within {self.config.request_timeout_s} s (is the camera "
+                                 "publishing?)")
+
+    # --- worker ----------------------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                request, frame, info = self._work.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self._serve(request, frame, info)
+
+    def _serve(self, request: Request, frame: Frame, info) -> None:
+        if info is None:
+            self._publish_status(request.key, request.header, "error",
+                                 f"no valid camera_info from {request.camera} yet: cannot "
+                                 "back-project depth")
+            return
+        k, width, height = info
+        started = time.perf_counter()
+        try:
+            detection = detect_bin_contents(self.cell, request.camera, frame.rgb, frame.depth_m,
+                                            k, (width, height))
+        except CellError as error:
+            self._publish_status(request.key, request.header, "error", str(error),
+                                 frame.stamp_s)
+            return
+        latency_ms = 1000 * (time.perf_counter() - started)
+        self._publish_detection(request, frame, detection, k, latency_ms)
+
+    def _publish_detection(self, request: Request, frame: Frame, detection: Detection, k,
+                           latency_ms: float) -> None:
+        camera = self.cell.cameras[request.camera]
+        stamp = frame_stamp(frame.stamp_s)
+        world = self.cell.world_frame
+        picks = PoseArray()
+        picks.header.stamp, picks.header.frame_id = stamp, world
+        picks.poses = [matrix_to_pose_msg(p.tool_pose_world) for p in detection.picks]
+        objects = MarkerArray()
+        for index, fit in enumerate(detection.objects):
+            objects.markers.append(_object_marker(fit, index, stamp, world))
+        for index, pick in enumerate(detection.picks):
+            objects.markers.append(_pick_marker(pick, index, stamp, world))
+        bins = MarkerArray()
+        for index, (name, estimate) in enumerate(detection.bins.items()):
+            bins.markers.append(_bin_marker(name, estimate, self.cell.bins[name], index, stamp,
+                                            world))
+        self._picks_pub.publish(picks)
+        self._objects_pub.publish(objects)
+        self._bins_pub.publish(bins)
+        if detection.picks:
+            result = "ok"
+        elif detection.empty:
+            result = "empty"
+        else:
+            result = "nothing_pickable"
+        message = {"ok": f"{len(detection.picks)} picks",
+                   "empty": "the bin is empty",
+                   "nothing_pickable": "objects in the bin, none pickable: "
+                   + "; ".join(detection.rejected[:5])}[result]
+        self._publish_status(request.key, request.header, result, message, frame.stamp_s, {
+            "latency_ms": f"{latency_ms:.1f}", "faces": detection.faces,
+            "objects": len(detection.objects), "picks": len(detection.picks),
+            "occupied_px": detection.occupied_px, "invalid_px": detection.invalid_px,
+            "rejected": " | ".join(detection.rejected),
+            "objects_list": ",".join(f.model.name for f in detection.objects)})
+        if self.config.publish_annotated:
+            annotated = annotate(frame.rgb, detection, k, camera.extrinsics.matrix)
+            self._annotated_pub.publish(image_msg(frame.stamp_s, camera.optical_frame,
+                                                  annotated, "rgb8"))
+
+    def _publish_status(self, key: str, header: Header, result: str, message: str,
+                        image_stamp_s: float | None = None, extra: dict | None = None) -> None:
+        level = DiagnosticStatus.OK if result in ("ok", "empty", "nothing_pickable") \
+            else DiagnosticStatus.ERROR
+        if level == DiagnosticStatus.ERROR:
+            self.get_logger().warn(f"request {key}: {message}")
+        values = {"request_id": key, "result": result, "reason": message,
+                  "image_stamp_s": "" if image_stamp_s is None else f"{image_stamp_s:.6f}",
+                  **(extra or {})}
+        self._status_pub.publish(DiagnosticStatus(
+            level=level, name="perception_node/detect", message=message, hardware_id=key,
+            values=key_values(values)))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._worker.join(timeout=5.0)
+
+
+def frame_stamp(stamp_s: float):
+    from cell_core.numpy_to_msg import seconds_to_time
+
+    return seconds_to_time(stamp_s)
+
+
+def _object_marker(fit, index: int, stamp, frame_id: str) -> Marker:
+    marker = Marker()
+    marker.header.stamp, marker.header.frame_id = stamp, frame_id
+    marker.ns, marker.id, marker.action = fit.model.name, index, Marker.ADD
+    marker.type = Marker.CUBE if fit.model.shape == "box" else Marker.CYLINDER
+    marker.pose = matrix_to_pose_msg(fit.pose_world)
+    marker.scale.x, marker.scale.y, marker.scale.z = (float(v) for v in fit.model.size_m)
+    r, g, b = fit.model.color_rgb
+    marker.color.r, marker.color.g, marker.color.b, marker.color.a = r, g, b, 0.8
+    marker.text = f"{fit.model.name} fitness={fit.fitness:.3f} rmse_mm={1000 * fit.rmse_m:.2f}"
+    return marker
+
+
+def _pick_marker(pick, index: int, stamp, frame_id: str) -> Marker:
+    marker = Marker()
+    marker.header.stamp, marker.header.frame_id = stamp, frame_id
+    marker.ns, marker.id, marker.action, marker.type = "picks", index, Marker.ADD, Marker.ARROW
+    approach = pick.tool_pose_world.copy()  # arrow along the tool z: from above, into the face
+    approach[:3, 3] -= approach[:3, 2] * 0.08
+    start = approach[:3, 3]
+    marker.pose = matrix_to_pose_msg(_x_along(pick.tool_pose_world[:3, 2], start))
+    marker.scale.x, marker.scale.y, marker.scale.z = 0.08, 0.006, 0.006
+    marker.color.r, marker.color.g, marker.color.b, marker.color.a = 1.0, 1.0, 1.0, 1.0
+    marker.text = f"rank {index + 1} clearance_mm={1000 * pick.clearance_m:.0f}"
+    return marker
+
+
+def _x_along(direction: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """A pose whose x axis points along ``direction`` (ARROW markers point along x)."""
+    x = direction / np.linalg.norm(direction)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(helper, x)
+    y /= np.linalg.norm(y)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, y, np.cross(x, y), origin
+    return pose
+
+
+def _bin_marker(name: str, estimate, description, index: int, stamp, frame_id: str) -> Marker:
+    """A CUBE of the bin's inner volume; the bin frame (floor centre on the table) is the
+    marker pose moved down by floor thickness + half the inner height."""
+    marker = Marker()
+    marker.header.stamp, marker.header.frame_id = stamp, frame_id
+    marker.ns, marker.id, marker.action, marker.type = "bins", index, Marker.ADD, Marker.CUBE
+    pose = estimate.pose.matrix.copy()
+    length, width, height = estimate.pose.inner_size_m
+    pose[2, 3] += description.floor_thickness_m + height / 2
+    marker.pose = matrix_to_pose_msg(pose)
+    marker.scale.x, marker.scale.y, marker.scale.z = float(length), float(width), float(height)
+    marker.color.r, marker.color.g, marker.color.b, marker.color.a = 0.3, 0.5, 0.9, 0.3
+    marker.text = f"{name} rim_points={estimate.rim_points} rms_mm={1000 * estimate.rms_m:.1f}"
+    return marker
 
 
 def main(args=None) -> int:
-    print("perception_node is not implemented yet (issue 4); nothing was started.",
-          file=sys.stderr)
-    return EXIT_NOT_IMPLEMENTED
+    return run_node(PerceptionNode, args)
 
 
 if __name__ == "__main__":

@@ -12,12 +12,13 @@ from cell_core.camera_geometry import back_project
 from cell_core.poses import transform_points
 
 
-def filtered_depth_m(depth_mm: np.ndarray, kernel_px: int = 5) -> np.ndarray:
-    """16UC1 depth [mm] median filtered (drops speckle and isolated dropouts) to metres;
-    0 stays invalid."""
+def filtered_depth_m(depth_m: np.ndarray, kernel_px: int = 5) -> np.ndarray:
+    """Depth [m] median filtered (drops speckle and isolated dropouts); NaN and 0 are invalid
+    in, 0 is invalid out."""
     import cv2
 
-    return cv2.medianBlur(np.ascontiguousarray(depth_mm, dtype=np.uint16), kernel_px) / 1000.0
+    clean = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).astype(np.float32)
+    return cv2.medianBlur(clean, kernel_px).astype(np.float64)
 
 
 def world_points(depth_m: np.ndarray, camera_matrix: np.ndarray,
