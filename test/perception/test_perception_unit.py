@@ -1,0 +1,159 @@
+"""Perception on analytic RGB-D images (no ROS, no simulator): bin pose, segmentation, face
+rectangle, 6D pose and pick point, against the exact scene that made the images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from synthetic_scene import bin_boxes, object_box, render, table_box
+
+from benchmarks.scoring import pick_on_face, rotation_error_deg
+from cell_core.description import BinPose
+from cell_core.poses import transform_points
+from perception_node.bin_detection import BinNotFound, detect_bin
+from perception_node.detector import BadFrame, detect_bin_contents
+from perception_node.model_fit import face_rectangle
+from perception_node.point_cloud import filtered_depth_m, world_points
+from perception_node.segmentation import segment_faces
+
+CAMERA = "source_camera"
+
+
+@pytest.fixture(scope="module")
+def bin_pose(cell):
+    nominal = cell.bins["source"].nominal
+    return BinPose((nominal.center_xy_m[0] + 0.012, nominal.center_xy_m[1] - 0.008),
+                   nominal.yaw_rad + np.radians(3.0), nominal.inner_size_m)
+
+
+def floor_z(cell):
+    return cell.bins["source"].floor_thickness_m
+
+
+def in_bin(bin_pose, x, y, z):
+    return transform_points(bin_pose.matrix, np.array([[x, y, z]]))[0]
+
+
+def scene(cell, bin_pose, objects, noise_m=0.0):
+    boxes = [table_box(cell)] + bin_boxes(cell, "source", bin_pose) + objects
+    return render(cell.cameras[CAMERA], boxes, noise_m)
+
+
+def test_bin_pose_from_depth(cell, bin_pose):
+    _, depth = scene(cell, bin_pose, [], noise_m=0.002)
+    camera = cell.cameras[CAMERA]
+    estimate = detect_bin(world_points(depth, camera.camera_matrix, camera.extrinsics.matrix),
+                          cell.bins["source"])
+    error_m = np.linalg.norm(np.array(estimate.pose.center_xy_m) - bin_pose.center_xy_m)
+    assert error_m < 0.002
+    assert abs(np.degrees(estimate.pose.yaw_rad - bin_pose.yaw_rad)) < 0.3
+    np.testing.assert_allclose(estimate.pose.inner_size_m[:2], bin_pose.inner_size_m[:2],
+                               atol=0.006)
+
+
+def test_no_bin_in_view_is_a_clear_error(cell):
+    camera = cell.cameras[CAMERA]
+    depth = np.full((camera.height_px, camera.width_px), 2.0)
+    with pytest.raises(BinNotFound, match="rim points"):
+        detect_bin(world_points(depth, camera.camera_matrix, camera.extrinsics.matrix),
+                   cell.bins["source"])
+
+
+def test_segmentation_separates_touching_and_stacked_boxes(cell, bin_pose):
+    tea, soap, cube = (cell.objects[n] for n in ("tea_box", "soap_bar", "cube"))
+    z0 = floor_z(cell)
+    yaw = bin_pose.yaw_rad
+    objects = [
+        object_box(tea, in_bin(bin_pose, -0.05, 0.0, z0 + 0.03), (0, 0, yaw)),
+        # touching the tea box's end
+        object_box(soap, in_bin(bin_pose, 0.07 + 0.045, 0.0, z0 + 0.0175), (0, 0, yaw)),
+        # stacked on the tea box
+        object_box(cube, in_bin(bin_pose, -0.08, 0.0, z0 + 0.06 + 0.025), (0, 0, yaw + 0.3)),
+    ]
+    rgb, depth = scene(cell, bin_pose, objects)
+    camera = cell.cameras[CAMERA]
+    points = world_points(filtered_depth_m(depth), camera.camera_matrix,
+                          camera.extrinsics.matrix)
+    faces = segment_faces(points, rgb, bin_pose, cell.bins["source"])
+    tops = [f for f in faces if f.normal_world[2] > 0.95]
+    heights = sorted(round(f.mean_z_m, 3) for f in tops)
+    assert len(tops) == 3, heights
+    np.testing.assert_allclose(heights, [z0 + 0.035, z0 + 0.06, z0 + 0.11], atol=0.002)
+    soap_top = min(tops, key=lambda f: f.mean_z_m)
+    rect = face_rectangle(soap_top)
+    assert abs(rect.long_m - 0.09) < 0.008 and abs(rect.short_m - 0.06) < 0.008
+
+
+def test_pose_and_pick_point(cell, bin_pose):
+    z0 = floor_z(cell)
+    truth = {
+        "cereal_box": (in_bin(bin_pose, 0.06, 0.02, z0 + 0.025), (0, 0, bin_pose.yaw_rad + 0.4)),
+        "cube": (in_bin(bin_pose, -0.12, -0.06, z0 + 0.025), (0.0, 0.0, 0.7)),
+    }
+    objects = [object_box(cell.objects[name], p, rpy) for name, (p, rpy) in truth.items()]
+    rgb, depth = scene(cell, bin_pose, objects, noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    found = {fit.model.name: fit for fit in detection.objects}
+    assert set(found) == {"cereal_box", "cube"}
+    for name, (position, rpy) in truth.items():
+        fit = found[name]
+        assert np.linalg.norm(fit.pose_world[:3, 3] - position) < 0.003, name
+        true_rotation = Rotation.from_euler("xyz", rpy).as_matrix()
+        assert rotation_error_deg(fit.model, fit.pose_world[:3, :3], true_rotation) < 2.0
+    assert len(detection.picks) == 2
+    assert detection.picks[0].fit.model.name in truth
+    cup = cell.arm.end_effector.cup_radius_m
+    for pick in detection.picks:
+        model = pick.fit.model
+        position, rpy = truth[model.name]
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = Rotation.from_euler("xyz", rpy).as_matrix(), position
+        assert pick_on_face(model, pose, pick.tool_pose_world, cup)
+        assert pick.tool_pose_world[2, 2] < -0.99  # approach straight down onto a flat top
+
+
+def test_partially_covered_box_keeps_its_true_centre(cell, bin_pose):
+    shoe, soap = cell.objects["shoe_box"], cell.objects["soap_bar"]
+    z0 = floor_z(cell)
+    yaw = bin_pose.yaw_rad
+    shoe_centre = in_bin(bin_pose, 0.0, 0.0, z0 + 0.05)
+    objects = [object_box(shoe, shoe_centre, (0, 0, yaw)),
+               object_box(soap, in_bin(bin_pose, 0.10, 0.0, z0 + 0.1 + 0.0175),
+                          (0, 0, yaw + np.pi / 2))]
+    rgb, depth = scene(cell, bin_pose, objects, noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    shoe_fit = next(f for f in detection.objects if f.model.name == "shoe_box")
+    assert np.linalg.norm(shoe_fit.pose_world[:3, 3] - shoe_centre) < 0.005
+    assert detection.picks[0].fit.model.name == "soap_bar"  # the highest first
+
+
+def test_empty_bin_reports_empty_and_no_picks(cell, bin_pose):
+    rgb, depth = scene(cell, bin_pose, [], noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    assert detection.empty and not detection.picks and not detection.objects
+
+
+def test_mismatched_images_are_refused(cell, bin_pose):
+    rgb, depth = scene(cell, bin_pose, [])
+    camera = cell.cameras[CAMERA]
+    with pytest.raises(BadFrame, match="sizes disagree"):
+        detect_bin_contents(cell, CAMERA, rgb[::2, ::2], depth, camera.camera_matrix)
+    with pytest.raises(BadFrame, match="camera_info"):
+        detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix, (640, 480))
+
+
+def test_nan_depth_is_invalid_not_a_point(cell, bin_pose):
+    cereal = cell.objects["cereal_box"]
+    objects = [object_box(cereal, in_bin(bin_pose, 0.0, 0.0, floor_z(cell) + 0.025),
+                          (0, 0, bin_pose.yaw_rad))]
+    rgb, depth = scene(cell, bin_pose, objects)
+    depth[100:140, 150:230] = np.nan  # a hole over part of the bin
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    assert detection.invalid_px > 0
+    for pick in detection.picks:
+        assert np.all(np.isfinite(pick.tool_pose_world))
