@@ -151,6 +151,8 @@ class PerceptionNode(Node):
         with self._lock:
             for request in list(self._pending):
                 frame = self._frames.get(request.camera)
+                if request.camera not in self._info:
+                    continue  # wait for camera_info (until the request's timeout)
                 if frame is not None and frame.stamp_s >= request.not_before_s:
                     self._pending.remove(request)
                     ready.append((request, frame, self._info.get(request.camera)))
@@ -159,16 +161,22 @@ class PerceptionNode(Node):
 
     def _expire(self) -> None:
         now = time.monotonic()
+        timeout = self.config.request_timeout_s
         with self._lock:
-            expired = [r for r in self._pending
-                       if now - r.received_wall_s > self.config.request_timeout_s]
-            for request in expired:
+            expired = []
+            for request in [r for r in self._pending if now - r.received_wall_s > timeout]:
                 self._pending.remove(request)
-        for request in expired:
-            self._publish_status(request.key, request.header, "error",
-                                 f"no frame from {request.camera} stamped after the request "
-                                 f"within {self.config.request_timeout_s} s (is the camera "
-                                 "publishing?)")
+                frame = self._frames.get(request.camera)
+                fresh = frame is not None and frame.stamp_s >= request.not_before_s
+                if fresh and request.camera not in self._info:
+                    reason = (f"no valid camera_info from {request.camera} within {timeout} s: "
+                              "frames arrive, but depth cannot be back-projected without K")
+                else:
+                    reason = (f"no frame from {request.camera} stamped after the request "
+                              f"within {timeout} s (is the camera publishing?)")
+                expired.append((request, reason))
+        for request, reason in expired:
+            self._publish_status(request.key, request.header, "error", reason)
 
     # --- worker ----------------------------------------------------------------------------
     def _run(self) -> None:
@@ -180,11 +188,6 @@ class PerceptionNode(Node):
             self._serve(request, frame, info)
 
     def _serve(self, request: Request, frame: Frame, info) -> None:
-        if info is None:
-            self._publish_status(request.key, request.header, "error",
-                                 f"no valid camera_info from {request.camera} yet: cannot "
-                                 "back-project depth")
-            return
         k, width, height = info
         started = time.perf_counter()
         try:
