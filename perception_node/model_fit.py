@@ -42,6 +42,8 @@ class FitSettings:
 
 
 DEFAULT_SETTINGS = FitSettings()
+ICP_MODEL_SPACING_M = 0.006  # the model surface ICP registers to (its KD-tree is per call)
+GOOD_ENOUGH = (0.85, 0.02)  # support, violation: stop trying further candidates
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,7 +175,7 @@ def surface_samples(model: ObjectModel, spacing_m: float = 0.004):
 
 @functools.lru_cache(maxsize=64)
 def _model_cloud(model: ObjectModel):
-    points, normals = surface_samples(model)
+    points, normals = surface_samples(model, ICP_MODEL_SPACING_M)
     cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points))
     cloud.normals = open3d.utility.Vector3dVector(normals)
     return cloud
@@ -291,6 +293,8 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
         score = support - 3.0 * violation - error / settings.size_tolerance_m * 0.1
         if best is None or score > best[0]:
             best = (score, model, pose, k, axis_u, axis_v, fitness, rmse, error)
+        if support >= GOOD_ENOUGH[0] and violation <= GOOD_ENOUGH[1]:
+            break
     if best is None:
         return None
     _, model, pose, k, axis_u, axis_v, fitness, rmse, error = best
@@ -359,7 +363,7 @@ def _refine(pose: np.ndarray, model: ObjectModel, scene_points_world: np.ndarray
     result = open3d.pipelines.registration.registration_icp(
         source, target, settings.icp_max_distance_m, np.eye(4),
         open3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        open3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=20))
+        open3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=15))
     # result maps scene (in the initial object frame) to the model: T_object_initial.
     refined = pose @ np.linalg.inv(result.transformation)
     return refined, float(result.fitness), float(result.inlier_rmse)
