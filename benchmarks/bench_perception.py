@@ -112,6 +112,10 @@ def main(argv=None) -> int:
                     if distance < MATCH_DISTANCE_M:
                         matched[d_index] = t
                         scores["trans_mm"].append(1000 * float(distance))
+                        if distance > 0.008:
+                            failures.append(
+                                f"seed {seed}: {fit.model.name} off by {1000 * distance:.0f} mm "
+                                f"at {np.round(truth[t][1][:3, 3], 3).tolist()}")
                         scores["rot_deg"].append(rotation_error_deg(
                             fit.model, fit.pose_world[:3, :3], truth[t][1][:3, :3]))
                         continue

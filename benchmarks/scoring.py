@@ -11,6 +11,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 ON_FACE_TOLERANCE_M = 0.006
+# A top face turns up: its normal within 60 deg of vertical. Every box has one (the most upward
+# face of a box is never more than 54.7 deg from vertical); a cylinder lying on its side has none.
+TOP_FACE_MIN_UP = 0.5
 
 
 def box_symmetries(size_m) -> list[np.ndarray]:
@@ -51,8 +54,8 @@ def top_face_visible_fraction(model, pose, mask_pixels_world, camera, camera_pos
         i, j = [a for a in range(3) if a != k]
         area = model.size_m[i] * model.size_m[j]
     normal = rotation[:, k] * np.sign(rotation[2, k] or 1.0)
-    if normal[2] < 0.3:
-        return 0.0  # no face turned up: nothing a top-down pick could use
+    if normal[2] < TOP_FACE_MIN_UP:
+        return 0.0  # its flat faces all face sideways (a cylinder on its side): no top face
     face_centre = centre + normal * half[k]
     if len(mask_pixels_world):
         on_face = np.abs((mask_pixels_world - face_centre) @ normal) < 0.006
