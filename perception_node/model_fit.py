@@ -282,6 +282,7 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
     for (error, k, axis_u, axis_v, shift_u, shift_v), model in \
             candidates[:settings.max_candidates]:
         pose, _ = _initial_pose(rect, model, k, axis_u, axis_v, shift_u, shift_v)
+        pose = _slide_to_fit(pose, rect, model, axis_u, axis_v, view)
         pose, fitness, rmse = _refine(pose, model, scene_points_world, settings)
         if fitness < settings.min_fitness or rmse > settings.max_icp_rmse_m:
             continue
@@ -306,6 +307,34 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
     return ObjectFit(model, pose, face, refined_rect, k, fitness, rmse, error)
 
 
+def _slide_to_fit(pose: np.ndarray, rect: FaceRectangle, model: ObjectModel, axis_u: int,
+                  axis_v: int, view: CameraView, steps: int = 5) -> np.ndarray:
+    """Where the model face is longer than what is seen, the object may sit anywhere that
+    still covers the seen part: slide it along that axis (one axis, then the other) to where
+    the depth image agrees with it best. ICP cannot do this: a face alone does not pin it."""
+    def score(candidate):
+        support, violation = depth_consistency(model, candidate, view)
+        return support - 3.0 * violation
+
+    best, best_score = pose, score(pose)
+    for axis, direction, seen_m in ((axis_u, rect.long_axis_world, rect.long_m),
+                                    (axis_v, rect.short_axis_world, rect.short_m)):
+        slack = (model.size_m[axis] - seen_m) / 2
+        if slack < 0.004:
+            continue
+        # Offsets of the face centre from the seen centre that keep the seen part covered.
+        seen_centre = rect.centre_world
+        current = float((best[:3, 3] - seen_centre) @ direction)
+        start = best.copy()
+        for offset in np.linspace(-slack, slack, steps):
+            candidate = start.copy()
+            candidate[:3, 3] = start[:3, 3] + (offset - current) * direction
+            value = score(candidate)
+            if value > best_score + 1e-6:
+                best, best_score = candidate, value
+    return best
+
+
 def lowest_z_m(model: ObjectModel, pose: np.ndarray) -> float:
     """World z of the posed model's lowest point."""
     half = np.array(model.size_m) / 2
@@ -319,8 +348,9 @@ def lowest_z_m(model: ObjectModel, pose: np.ndarray) -> float:
 
 
 def depth_consistency(model: ObjectModel, pose: np.ndarray, view: CameraView):
-    """(support, violation): shares of the model's camera-facing surface samples whose pixel
-    shows a depth within 8 mm of theirs, or more than 15 mm behind them."""
+    """(support, violation): of the model's camera-facing surface samples not hidden behind
+    something else, the shares whose pixel shows a depth within 8 mm of theirs, or more than
+    15 mm behind them (the camera sees through where the object would be)."""
     points, normals = surface_samples(model)
     points_world = points @ pose[:3, :3].T + pose[:3, 3]
     normals_world = normals @ pose[:3, :3].T
@@ -343,10 +373,13 @@ def depth_consistency(model: ObjectModel, pose: np.ndarray, view: CameraView):
         return 0.0, 1.0
     expected = optical[seen, 2]
     # Within one pixel of where a sample projects (silhouettes, rounding): the closest and
-    # farthest depth there bracket what the camera could have seen of it.
+    # farthest depth there bracket what the camera could have seen of it. Samples with
+    # something in front of them (occluded by another object) say nothing either way.
     support = (near[seen] - 0.008 <= expected) & (expected <= far[seen] + 0.008)
+    hidden = far[seen] < expected - 0.008
     violation = near[seen] > expected + 0.015
-    return float(np.mean(support)), float(np.mean(violation))
+    judged = max(int(np.sum(~hidden)), 1)
+    return float(np.sum(support & ~hidden) / judged), float(np.sum(violation) / judged)
 
 
 def _refine(pose: np.ndarray, model: ObjectModel, scene_points_world: np.ndarray,
