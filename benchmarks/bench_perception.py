@@ -163,7 +163,7 @@ def main(argv=None) -> int:
         "bin_yaw_err_deg_max": max(scores["bin_yaw_deg"]),
         "latency_ms_p50": pct(scores["latency_ms"], 50),
         "latency_ms_p95": pct(scores["latency_ms"], 95),
-        "failures": failures[:40],
+        "failures": failures[:100],
     }
     text = json.dumps(report, indent=2)
     print(text)

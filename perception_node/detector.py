@@ -102,6 +102,9 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     detection.objects = _unique_objects(detection.objects)
     for fit in detection.objects:
         reason = _unreachable(cell, estimate, fit)
+        if not reason and not fit.confident:
+            reason = (f"pose not confirmed (support {fit.support:.2f}, seen through "
+                      f"{fit.violation:.2f}{', ambiguous' if fit.ambiguous else ''})")
         if reason:
             detection.rejected.append(f"{fit.model.name}: {reason}")
             continue

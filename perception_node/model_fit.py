@@ -44,6 +44,7 @@ class FitSettings:
 DEFAULT_SETTINGS = FitSettings()
 ICP_MODEL_SPACING_M = 0.006  # the model surface ICP registers to (its KD-tree is per call)
 GOOD_ENOUGH = (0.85, 0.02)  # support, violation: stop trying further candidates
+AMBIGUITY_MARGIN = 0.1  # a runner-up this close in score, placed elsewhere: ambiguous
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,6 +89,14 @@ class ObjectFit:
     fitness: float
     rmse_m: float
     size_error_m: float
+    support: float = 1.0  # share of the visible model surface the depth image confirms
+    violation: float = 0.0  # share the camera sees through
+    ambiguous: bool = False  # another way round fits about as well, somewhere else
+
+    @property
+    def confident(self) -> bool:
+        """Good enough to pick: well confirmed, nothing seen through it, not ambiguous."""
+        return self.support >= 0.7 and self.violation <= 0.05 and not self.ambiguous
 
 
 def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -278,7 +287,7 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
             continue
         candidates += [(match, model) for match in match_face(rect, occluded, model, settings)]
     candidates.sort(key=lambda c: c[0][0])
-    best = None
+    scored = []
     for (error, k, axis_u, axis_v, shift_u, shift_v), model in \
             candidates[:settings.max_candidates]:
         pose, _ = _initial_pose(rect, model, k, axis_u, axis_v, shift_u, shift_v)
@@ -292,19 +301,25 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
         if support < settings.min_support or violation > settings.max_violation:
             continue
         score = support - 3.0 * violation - error / settings.size_tolerance_m * 0.1
-        if best is None or score > best[0]:
-            best = (score, model, pose, k, axis_u, axis_v, fitness, rmse, error)
+        scored.append((score, model, pose, k, axis_u, axis_v, fitness, rmse, error, support,
+                       violation))
         if support >= GOOD_ENOUGH[0] and violation <= GOOD_ENOUGH[1]:
             break
-    if best is None:
+    if not scored:
         return None
-    _, model, pose, k, axis_u, axis_v, fitness, rmse, error = best
+    scored.sort(key=lambda c: -c[0])
+    best = scored[0]
+    _, model, pose, k, axis_u, axis_v, fitness, rmse, error, support, violation = best
+    ambiguous = any(other[0] > best[0] - AMBIGUITY_MARGIN
+                    and np.linalg.norm(other[2][:3, 3] - pose[:3, 3]) > 0.01
+                    for other in scored[1:])
     # The face as the model has it, where the refined pose puts it.
     normal = pose[:3, k] * np.sign(pose[:3, k] @ rect.normal_world)
     face_centre = pose[:3, 3] + normal * model.size_m[k] / 2
     refined_rect = FaceRectangle(face_centre, pose[:3, axis_u], np.cross(normal, pose[:3, axis_u]),
                                  normal, model.size_m[axis_u], model.size_m[axis_v])
-    return ObjectFit(model, pose, face, refined_rect, k, fitness, rmse, error)
+    return ObjectFit(model, pose, face, refined_rect, k, fitness, rmse, error, support,
+                     violation, ambiguous)
 
 
 def _slide_to_fit(pose: np.ndarray, rect: FaceRectangle, model: ObjectModel, axis_u: int,

@@ -29,6 +29,7 @@ class SegmentationSettings:
     max_plane_rms_m: float = 0.002
     ransac_distance_m: float = 0.003
     max_planes_per_region: int = 4
+    max_curvature_per_m: float = 8.0  # flatter than a 125 mm radius; a can's side is 30 /m
     wall_margin_m: float = 0.004  # inside the inner walls by this much
     floor_margin_m: float = 0.008  # above the floor top by this much
 
@@ -91,12 +92,28 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.nda
     return normal, centroid, rms, keep
 
 
+def curvature_per_m(points: np.ndarray, normal: np.ndarray, centroid: np.ndarray) -> float:
+    """Largest principal curvature [1/m] of a quadric height field fitted over the plane: ~0
+    for a flat face, 1/r for a cylinder's side of radius r."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    relative = points - centroid
+    x, y, h = relative @ e1, relative @ e2, relative @ normal
+    design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
+    (a, b, c, *_), *_ = np.linalg.lstsq(design, h, rcond=None)
+    return float(np.max(np.abs(np.linalg.eigvalsh(np.array([[2 * a, b], [b, 2 * c]])))))
+
+
 def _face(points_world, rgb, mask, settings) -> Face | None:
     rows, cols = np.nonzero(mask)
     points = points_world[rows, cols]
     normal, centroid, rms, keep = fit_plane(points)
     if rms > settings.max_plane_rms_m or keep.sum() < settings.min_pixels:
         return None
+    if curvature_per_m(points[keep], normal, centroid) > settings.max_curvature_per_m:
+        return None  # a patch of a curved surface (a cylinder's side), not a flat face
     return Face(np.stack([rows, cols], axis=1)[keep], points[keep], normal,
                 points[keep].mean(axis=0), rms, rgb[rows, cols].mean(axis=0), mask)
 
