@@ -75,7 +75,7 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     raw_points = world_points(depth_m, camera_matrix, camera_pose)
     filtered = filtered_depth_m(depth_m)
     points = world_points(filtered, camera_matrix, camera_pose)
-    view = CameraView(camera_matrix, camera_pose, filtered)
+    view = CameraView(camera_matrix, camera_pose, filtered, depth_m)
     bin_name = camera.looks_at_bin
     description = cell.bins[bin_name]
     estimate = detect_bin(raw_points, description)

@@ -42,9 +42,11 @@ class FitSettings:
 
 
 DEFAULT_SETTINGS = FitSettings()
-ICP_MODEL_SPACING_M = 0.006  # the model surface ICP registers to (its KD-tree is per call)
+ICP_MODEL_SPACING_M = 0.006  # the model surface ICP registers to (a KD-tree per call)
 GOOD_ENOUGH = (0.85, 0.02)  # support, violation: stop trying further candidates
-AMBIGUITY_MARGIN = 0.1  # a runner-up this close in score, placed elsewhere: ambiguous
+MIN_VIEW_COSINE = 0.3  # surface seen at more than ~73 deg from its normal is not judged
+AMBIGUITY_MARGIN = 0.1
+SLIDE_MIN_GAIN = 0.03  # support - 3 violation a slide must gain to move the pose  # a runner-up this close in score, placed elsewhere: ambiguous
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,19 +55,33 @@ class CameraView:
 
     camera_matrix: np.ndarray  # (3, 3)
     pose_world: np.ndarray  # (4, 4) T_world_optical
-    depth_m: np.ndarray  # (H, W), 0 = invalid
+    depth_m: np.ndarray  # (H, W) median filtered, 0 = invalid
+    raw_depth_m: np.ndarray | None = None  # (H, W) as measured (thin parts the filter erased)
+
+    def _layers(self):
+        layers = [self.depth_m]
+        if self.raw_depth_m is not None:
+            layers.append(np.where(np.isfinite(self.raw_depth_m), self.raw_depth_m, 0.0))
+        return layers
 
     @functools.cached_property
     def depth_near_m(self) -> np.ndarray:
-        """Closest valid depth in each 3x3 neighbourhood (0 where none is valid)."""
-        masked = np.where(self.depth_m > 0, self.depth_m, np.inf).astype(np.float32)
-        near = cv2.erode(masked, np.ones((3, 3), np.uint8))
+        """Closest valid depth within 2 px, filtered or raw (0: none valid): a sample is seen
+        through only if even its neighbourhood is behind it, so a few mm of pose error at a
+        silhouette is not a violation."""
+        near = np.full(self.depth_m.shape, np.inf, dtype=np.float32)
+        for layer in self._layers():
+            masked = np.where(layer > 0, layer, np.inf).astype(np.float32)
+            near = np.minimum(near, cv2.erode(masked, np.ones((5, 5), np.uint8)))
         return np.where(np.isfinite(near), near, 0.0)
 
     @functools.cached_property
     def depth_far_m(self) -> np.ndarray:
-        """Farthest depth in each 3x3 neighbourhood (0 where none is valid)."""
-        return cv2.dilate(self.depth_m.astype(np.float32), np.ones((3, 3), np.uint8))
+        """Farthest depth in each 3x3 neighbourhood, filtered or raw (0: none valid)."""
+        far = np.zeros(self.depth_m.shape, dtype=np.float32)
+        for layer in self._layers():
+            far = np.maximum(far, cv2.dilate(layer.astype(np.float32), np.ones((3, 3), np.uint8)))
+        return far
 
 
 @dataclass(frozen=True)
@@ -182,32 +198,36 @@ def surface_samples(model: ObjectModel, spacing_m: float = 0.004):
     return np.concatenate(points), np.concatenate(normals)
 
 
-@functools.lru_cache(maxsize=64)
-def _model_cloud(model: ObjectModel):
-    points, normals = surface_samples(model, ICP_MODEL_SPACING_M)
-    cloud = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points))
-    cloud.normals = open3d.utility.Vector3dVector(normals)
-    return cloud
-
-
-def occluded_sides(rect: FaceRectangle, scene_points_world: np.ndarray,
-                   strip_m: float = 0.015, above_m: float = 0.008) -> dict[str, bool]:
-    """Which sides of the visible rectangle are cut by something lying on top of the face:
-    scene points just outside that side that stand above the face plane."""
-    relative = scene_points_world - rect.centre_world
-    u = relative @ rect.long_axis_world
-    v = relative @ rect.short_axis_world
-    height = relative @ rect.normal_world
-    near = np.abs(height) < 0.3
+def occluded_sides(rect: FaceRectangle, view: CameraView, beyond_m: float = 0.006,
+                   in_front_m: float = 0.008, share: float = 0.3) -> dict[str, bool]:
+    """Which sides of the visible rectangle may hide more of the face: just beyond that side,
+    in the face's plane, the camera sees something in front of where the plane would be (an
+    object lying on it, a taller neighbour or a bin wall between it and the camera). Where it
+    sees the plane drop away or another surface at the same depth, the face really ends."""
+    k = view.camera_matrix
+    camera = view.pose_world
+    height, width = view.depth_m.shape
     result = {}
-    for name, along, across, half, other_half in (
-            ("+u", u, v, rect.long_m / 2, rect.short_m / 2),
-            ("-u", -u, v, rect.long_m / 2, rect.short_m / 2),
-            ("+v", v, u, rect.short_m / 2, rect.long_m / 2),
-            ("-v", -v, u, rect.short_m / 2, rect.long_m / 2)):
-        strip = near & (along > half + 0.002) & (along < half + strip_m) & \
-            (np.abs(across) < other_half)
-        result[name] = bool(strip.sum() >= 5 and np.percentile(height[strip], 70) > above_m)
+    for name, axis, other, half, other_half in (
+            ("+u", rect.long_axis_world, rect.short_axis_world, rect.long_m / 2,
+             rect.short_m / 2),
+            ("-u", -rect.long_axis_world, rect.short_axis_world, rect.long_m / 2,
+             rect.short_m / 2),
+            ("+v", rect.short_axis_world, rect.long_axis_world, rect.short_m / 2,
+             rect.long_m / 2),
+            ("-v", -rect.short_axis_world, rect.long_axis_world, rect.short_m / 2,
+             rect.long_m / 2)):
+        along = np.linspace(-0.8 * other_half, 0.8 * other_half, 9)
+        samples = (rect.centre_world + axis * (half + beyond_m))[None] + np.outer(along, other)
+        optical = (samples - camera[:3, 3]) @ camera[:3, :3]
+        u = np.round(k[0, 0] * optical[:, 0] / optical[:, 2] + k[0, 2]).astype(int)
+        v = np.round(k[1, 1] * optical[:, 1] / optical[:, 2] + k[1, 2]).astype(int)
+        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        seen = np.zeros(len(u))
+        seen[inside] = view.depth_m[v[inside], u[inside]]
+        judged = seen > 0
+        in_front = judged & (seen < optical[:, 2] - in_front_m)
+        result[name] = bool(judged.sum() >= 3 and in_front.sum() >= share * judged.sum())
     return result
 
 
@@ -275,7 +295,7 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
     the depth image: the model's camera-facing surface must be seen where it would be
     (support), and the camera must not see through it (violation)."""
     seen = face_rectangle(face)
-    occluded = occluded_sides(seen, scene_points_world)
+    occluded = occluded_sides(seen, view)
     # Edges and the depth filter take about a pixel off every side of a face.
     distance_m = float(np.linalg.norm(seen.centre_world - view.pose_world[:3, 3]))
     grow = 2.0 * settings.boundary_px * distance_m / view.camera_matrix[0, 0]
@@ -292,7 +312,8 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
             candidates[:settings.max_candidates]:
         pose, _ = _initial_pose(rect, model, k, axis_u, axis_v, shift_u, shift_v)
         pose = _slide_to_fit(pose, rect, model, axis_u, axis_v, view)
-        pose, fitness, rmse = _refine(pose, model, scene_points_world, settings)
+        pose, fitness, rmse = _refine(pose, model, scene_points_world, view.pose_world[:3, 3],
+                                      settings)
         if fitness < settings.min_fitness or rmse > settings.max_icp_rmse_m:
             continue
         if lowest_z_m(model, pose) < settings.floor_z_m - settings.floor_tolerance_m:
@@ -345,7 +366,7 @@ def _slide_to_fit(pose: np.ndarray, rect: FaceRectangle, model: ObjectModel, axi
             candidate = start.copy()
             candidate[:3, 3] = start[:3, 3] + (offset - current) * direction
             value = score(candidate)
-            if value > best_score + 1e-6:
+            if value > best_score + SLIDE_MIN_GAIN:  # clear evidence, not noise
                 best, best_score = candidate, value
     return best
 
@@ -370,7 +391,9 @@ def depth_consistency(model: ObjectModel, pose: np.ndarray, view: CameraView):
     points_world = points @ pose[:3, :3].T + pose[:3, 3]
     normals_world = normals @ pose[:3, :3].T
     camera = view.pose_world[:3, 3]
-    facing = np.einsum("ij,ij->i", camera - points_world, normals_world) > 0
+    to_camera = camera - points_world
+    cosine = np.einsum("ij,ij->i", to_camera, normals_world) / np.linalg.norm(to_camera, axis=1)
+    facing = cosine > MIN_VIEW_COSINE  # grazing faces cover too few pixels to judge
     optical = (points_world[facing] - camera) @ view.pose_world[:3, :3]
     if len(optical) == 0:
         return 0.0, 1.0
@@ -398,16 +421,22 @@ def depth_consistency(model: ObjectModel, pose: np.ndarray, view: CameraView):
 
 
 def _refine(pose: np.ndarray, model: ObjectModel, scene_points_world: np.ndarray,
-            settings: FitSettings):
+            camera_position_world: np.ndarray, settings: FitSettings):
     """Point-to-plane ICP of the scene points inside the object's box (at the initial pose,
-    1 cm larger) onto the model's surface; fitness is the share of those points that found
-    the surface within ``icp_max_distance_m``."""
+    1 cm larger) onto the part of the model's surface that faces the camera (the scene cannot
+    contain the far side, and neighbours' points at the level of a hidden face would pull the
+    pose); fitness is the share of those points that found the surface within
+    ``icp_max_distance_m``."""
     local = (scene_points_world - pose[:3, 3]) @ pose[:3, :3]
     inside = np.all(np.abs(local) < np.array(model.size_m) / 2 + 0.01, axis=1)
     if inside.sum() < 30:
         return pose, 0.0, float("inf")
+    points, normals = surface_samples(model, ICP_MODEL_SPACING_M)
+    camera_local = (camera_position_world - pose[:3, 3]) @ pose[:3, :3]
+    facing = np.einsum("ij,ij->i", camera_local - points, normals) > 0
+    target = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(points[facing]))
+    target.normals = open3d.utility.Vector3dVector(normals[facing])
     source = open3d.geometry.PointCloud(open3d.utility.Vector3dVector(local[inside]))
-    target = _model_cloud(model)
     result = open3d.pipelines.registration.registration_icp(
         source, target, settings.icp_max_distance_m, np.eye(4),
         open3d.pipelines.registration.TransformationEstimationPointToPlane(),
