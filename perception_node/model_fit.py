@@ -42,6 +42,7 @@ class FitSettings:
 
 
 DEFAULT_SETTINGS = FitSettings()
+ICP_BOX_MARGIN_M = 0.005  # scene points this far outside the posed box still take part
 ICP_MODEL_SPACING_M = 0.006  # the model surface ICP registers to (a KD-tree per call)
 GOOD_ENOUGH = (0.85, 0.02)  # support, violation: stop trying further candidates
 MIN_VIEW_COSINE = 0.3  # surface seen at more than ~73 deg from its normal is not judged
@@ -423,12 +424,12 @@ def depth_consistency(model: ObjectModel, pose: np.ndarray, view: CameraView):
 def _refine(pose: np.ndarray, model: ObjectModel, scene_points_world: np.ndarray,
             camera_position_world: np.ndarray, settings: FitSettings):
     """Point-to-plane ICP of the scene points inside the object's box (at the initial pose,
-    1 cm larger) onto the part of the model's surface that faces the camera (the scene cannot
+    a little larger) onto the part of the model's surface that faces the camera (the scene cannot
     contain the far side, and neighbours' points at the level of a hidden face would pull the
     pose); fitness is the share of those points that found the surface within
     ``icp_max_distance_m``."""
     local = (scene_points_world - pose[:3, 3]) @ pose[:3, :3]
-    inside = np.all(np.abs(local) < np.array(model.size_m) / 2 + 0.01, axis=1)
+    inside = np.all(np.abs(local) < np.array(model.size_m) / 2 + ICP_BOX_MARGIN_M, axis=1)
     if inside.sum() < 30:
         return pose, 0.0, float("inf")
     points, normals = surface_samples(model, ICP_MODEL_SPACING_M)

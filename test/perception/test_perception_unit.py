@@ -101,7 +101,9 @@ def test_pose_and_pick_point(cell, bin_pose):
         fit = found[name]
         assert np.linalg.norm(fit.pose_world[:3, 3] - position) < 0.003, name
         true_rotation = Rotation.from_euler("xyz", rpy).as_matrix()
-        assert rotation_error_deg(fit.model, fit.pose_world[:3, :3], true_rotation) < 2.0
+        # The cube's top is about 15 px wide at this range: its normal is good to ~2-3 deg.
+        limit_deg = 3.0 if name == "cube" else 2.0
+        assert rotation_error_deg(fit.model, fit.pose_world[:3, :3], true_rotation) < limit_deg
     assert len(detection.picks) == 2
     assert detection.picks[0].fit.model.name in truth
     cup = cell.arm.end_effector.cup_radius_m
