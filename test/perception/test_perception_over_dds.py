@@ -70,8 +70,21 @@ def play(perception, cell, stamp_s, rgb, depth, encoding="32FC1", info=True):
                                            depth.astype(np.float32), encoding))
 
 
-def expect_failure(probe, perception, key, reason, timeout_s=30.0):
-    status = perception.status(key, timeout_s)
+def answered(probe, perception, key, publish=None, timeout_s=30.0) -> dict:
+    """The status of ``key``; ``publish()`` is repeated until it comes (a message sent right
+    after discovery can still miss a reader that has not matched the writer yet)."""
+    def done():
+        if key in perception.statuses:
+            return True
+        if publish is not None:
+            publish()
+        return False
+    probe.wait_for(done, timeout_s, f"status of {key}", period_s=0.25)
+    return perception.status(key)
+
+
+def expect_failure(probe, perception, key, reason, publish=None, timeout_s=30.0):
+    status = answered(probe, perception, key, publish, timeout_s)
     assert status["result"] == "error", status
     assert reason in status["reason"], status
     assert not perception.picks, "a pick was published for a bad frame"
@@ -88,9 +101,8 @@ def test_good_synthetic_frame_gives_picks(perception_factory, cell, synthetic_fr
     with perception_factory() as (probe, perception, _):
         wait_for_camera_subscribers(probe, perception)
         key = perception.request(10.0)
-        probe.wait_for(lambda: perception.info_pub.get_subscription_count() > 0, 5.0, "subs")
-        play(perception, cell, 10.0, rgb, depth)
-        status = perception.status(key)
+        status = answered(probe, perception, key,
+                          lambda: play(perception, cell, 10.0, rgb, depth))
         assert status["result"] == "ok", status
         probe.wait_for(lambda: perception.picks, 10.0, "picks")
 
@@ -105,21 +117,20 @@ def test_good_synthetic_frame_gives_picks(perception_factory, cell, synthetic_fr
 def test_bad_camera_input_gets_a_status_and_no_pick(perception_factory, cell, synthetic_frame,
                                                     case, reason):
     rgb, depth = synthetic_frame
-    with perception_factory(perception_parameters={"request_timeout_s": 1.5}) as \
+    with perception_factory(perception_parameters={"request_timeout_s": 4.0}) as \
             (probe, perception, _):
         wait_for_camera_subscribers(probe, perception)
-        if case == "older_than_request":
-            play(perception, cell, 5.0, rgb, depth)
-            probe.wait_for(lambda: True, 1.0, "nothing")
+        publish = {
+            "no_camera_info": lambda: play(perception, cell, 10.0, rgb, depth, info=False),
+            "sizes_disagree": lambda: play(perception, cell, 10.0, rgb, depth[::2, ::2]),
+            "nan_depth": lambda: play(perception, cell, 10.0, rgb, np.full_like(depth, np.nan)),
+            "older_than_request": lambda: play(perception, cell, 5.0, rgb, depth),
+            "camera_silent": None,
+        }[case]
         key = perception.request(10.0)
-        if case == "no_camera_info":
-            play(perception, cell, 10.0, rgb, depth, info=False)
-        elif case == "sizes_disagree":
-            play(perception, cell, 10.0, rgb, depth[::2, ::2])
-        elif case == "nan_depth":
-            play(perception, cell, 10.0, rgb, np.full_like(depth, np.nan))
-        expect_failure(probe, perception, key, reason)
+        expect_failure(probe, perception, key, reason, publish)
         # It carries on: a good frame after the bad one is answered with picks.
         good = perception.request(20.0)
-        play(perception, cell, 20.0, rgb, depth)
-        assert perception.status(good)["result"] == "ok"
+        status = answered(probe, perception, good,
+                          lambda: play(perception, cell, 20.0, rgb, depth))
+        assert status["result"] == "ok", status
