@@ -30,6 +30,7 @@ DEFAULT_SEGMENTATION = SegmentationSettings()
 DEFAULT_FITTING = FitSettings()
 NEAR_BIN = SegmentationSettings(wall_margin_m=-0.03, floor_margin_m=-0.03)
 ABOVE_FLOOR = SegmentationSettings(wall_margin_m=0.01, floor_margin_m=0.015)
+MAX_OVERLAP = 0.25  # share of one fit's volume inside another beyond which they are one object
 EMPTY_BIN_PX = 60  # fewer pixels than this above the floor: nothing in the bin
 
 
@@ -133,12 +134,35 @@ def _bin_footprint(camera_matrix, camera_pose, estimate: BinEstimate, rim_z_m: f
     return mask.astype(bool)
 
 
+def volume_samples(model, pose: np.ndarray, count: int = 6) -> np.ndarray:
+    """A grid of points filling the posed model (world frame)."""
+    half = np.array(model.size_m) / 2
+    axes = [np.linspace(-h, h, count + 2)[1:-1] for h in half]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    if model.shape == "cylinder":
+        grid = grid[np.hypot(grid[:, 0], grid[:, 1]) <= model.radius_m]
+    return grid @ pose[:3, :3].T + pose[:3, 3]
+
+
+def contains(model, pose: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+    local = (points_world - pose[:3, 3]) @ pose[:3, :3]
+    half = np.array(model.size_m) / 2
+    if model.shape == "cylinder":
+        return (np.hypot(local[:, 0], local[:, 1]) <= model.radius_m) & \
+            (np.abs(local[:, 2]) <= half[2])
+    return np.all(np.abs(local) <= half, axis=1)
+
+
 def _unique_objects(fits: list[ObjectFit]) -> list[ObjectFit]:
-    """Two faces of one object give two fits: keep the better (larger face, then fitness)."""
+    """Solid objects do not overlap: of fits whose volumes overlap by more than a quarter
+    (two faces of one object, seen as two), keep the better one (confirmed first, then the
+    larger face, then ICP fitness)."""
     kept: list[ObjectFit] = []
-    for fit in sorted(fits, key=lambda f: (-len(f.face.pixels), -f.fitness)):
-        if all(np.linalg.norm(fit.pose_world[:3, 3] - k.pose_world[:3, 3])
-               > 0.5 * min(fit.model.size_m) for k in kept):
+    order = sorted(fits, key=lambda f: (not f.confident, -len(f.face.pixels), -f.fitness))
+    for fit in order:
+        samples = volume_samples(fit.model, fit.pose_world)
+        if all(np.mean(contains(k.model, k.pose_world, samples)) <= MAX_OVERLAP
+               for k in kept):
             kept.append(fit)
     return kept
 

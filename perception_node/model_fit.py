@@ -46,8 +46,8 @@ ICP_BOX_MARGIN_M = 0.005  # scene points this far outside the posed box still ta
 ICP_MODEL_SPACING_M = 0.006  # the model surface ICP registers to (a KD-tree per call)
 GOOD_ENOUGH = (0.85, 0.02)  # support, violation: stop trying further candidates
 MIN_VIEW_COSINE = 0.3  # surface seen at more than ~73 deg from its normal is not judged
-AMBIGUITY_MARGIN = 0.1
-SLIDE_MIN_GAIN = 0.03  # support - 3 violation a slide must gain to move the pose  # a runner-up this close in score, placed elsewhere: ambiguous
+AMBIGUITY_MARGIN = 0.1  # a runner-up this close in score, placed elsewhere: ambiguous
+SLIDE_MIN_GAIN = 0.03  # support - 3 violation a slide must gain to move the pose
 
 
 @dataclass(frozen=True, eq=False)
