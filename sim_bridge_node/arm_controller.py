@@ -90,7 +90,7 @@ class ArmController:
             self.last_rejection = Rejection(now_s, rejection.reason, rejection.detail)
             raise
         self.accepted_count += 1
-        self._hold_positions = np.array(measured_positions, dtype=float)
+        self._hold_positions = spline.sample(spline.start_time_s)[0]
         self._active = spline
         return spline
 

@@ -227,9 +227,9 @@ def validate_trajectory(command: TrajectoryCommand, limits: JointLimits,
                      "first point", "rad")
         _check_start(velocities[0], current_velocities, start_velocity_tolerance_rad_s, limits,
                      "first point velocity", "rad/s")
-        # Start from the measured state so the setpoint never jumps.
-        positions = positions.copy()
-        positions[0] = current_positions
+        # The first point is used as sent: it is within the tolerance of the measured state,
+        # and replacing it would bend the first segment (a measured state a few mrad off the
+        # planned start, over one 20 ms segment, is an acceleration far past the limit).
     else:
         times = np.concatenate([[0.0], times])
         positions = np.vstack([current_positions, positions])
