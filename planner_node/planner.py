@@ -68,7 +68,7 @@ class JointRequest:
     joint_names: tuple[str, ...]
     start_rad: np.ndarray
     goal_rad: np.ndarray
-    held: str = NOTHING  # none, envelope or a catalogue object name
+    held: str = NOTHING  # none, envelope, a catalogue object name or box:X,Y,Z (tool axes, m)
     budget_s: float | None = None
 
 
@@ -129,6 +129,15 @@ class MotionPlanner:
             return None
         if held == ENVELOPE:
             return AttachedBody.envelope_of(self.cell.objects.values())
+        if held.startswith("box:"):
+            try:
+                x, y, z = (float(v) for v in held[4:].split(","))
+            except ValueError:
+                x = y = z = float("nan")
+            if not all(math.isfinite(v) and 0.0 < v <= 1.0 for v in (x, y, z)):
+                raise PlanningFailed(f"held {held!r} is not box:X,Y,Z with extents in (0, 1] m "
+                                     "along the tool's x, y and z")
+            return AttachedBody.box("held box", x, y, z)
         model = self.cell.objects.get(held)
         if model is None:
             raise PlanningFailed(f"held object {held!r} is not 'none', 'envelope' or one of "

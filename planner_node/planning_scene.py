@@ -33,12 +33,18 @@ NEVER_MARGIN_M = 0.03  # a pair this close in any sample stays checked
 
 @dataclass(frozen=True)
 class AttachedBody:
-    """A cylinder hanging from the tool along its +z axis (the cup's approach direction),
-    symmetric about the axis so any grasp yaw is covered."""
+    """A body hanging from the tool along its +z axis (the cup's approach direction): a
+    cylinder symmetric about the axis, so any grasp yaw is covered, or, when the grasp is known
+    (``box_m``), a box of those extents along the tool's x, y and z."""
 
     name: str
     radius_m: float
     length_m: float
+    box_m: tuple[float, float, float] | None = None
+
+    @classmethod
+    def box(cls, name: str, x_m: float, y_m: float, z_m: float) -> AttachedBody:
+        return cls(name, float(np.hypot(x_m, y_m)) / 2, z_m, (x_m, y_m, z_m))
 
     @classmethod
     def envelope_of(cls, objects, grasp_offset_m: float = 0.02) -> AttachedBody:
@@ -136,7 +142,11 @@ class PlanningScene:
             self.client.removeBody(self._attached_id)
             self._attached_id = None
         self.attached = body
-        if body is not None:
+        if body is not None and body.box_m is not None:
+            half = [v / 2 for v in body.box_m]
+            shape = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
+            self._attached_id = self.client.createMultiBody(0.0, shape, -1, (0, 0, 5.0))
+        elif body is not None:
             shape = self.client.createCollisionShape(pybullet.GEOM_CYLINDER,
                                                      radius=body.radius_m, height=body.length_m)
             self._attached_id = self.client.createMultiBody(0.0, shape, -1, (0, 0, 5.0))

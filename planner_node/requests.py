@@ -24,7 +24,7 @@ class RequestError(CellError):
 
 @dataclass(frozen=True)
 class RequestOptions:
-    held: str = HELD_NONE  # none, envelope or a catalogue object name
+    held: str = HELD_NONE  # none, envelope, a catalogue object name or box:X,Y,Z
     start: str = START_CURRENT  # current: checked against /joint_states; planned: trusted
     budget_s: float | None = None  # online planning time budget; None: the node's default
 

@@ -194,6 +194,25 @@ def test_cartesian_descend_and_lift_stay_on_the_line(planner, cell):
     assert deviation_m < 0.002 and deviation_rad < np.radians(1.0)
 
 
+def test_held_box_of_a_known_grasp_lifts_where_the_envelope_cannot(planner, cell):
+    """A flat cereal box on the floor, lifted by its top: the grasp-agnostic cylinder of the
+    catalogue object would reach 20 cm below the cup, into the floor; the box it really is
+    does not."""
+    names = cell.arm.joint_names
+    above = planner.library.configurations["above_source"]
+    top = planner.scene.kinematics.tool_pose_world(above)
+    bottom = top.copy()
+    bottom[2, 3] = cell.bins["source"].floor_thickness_m + 0.05
+    down = planner.plan_cartesian(CartesianRequest(names, above, (bottom,)))
+    end = down.trajectory.positions_rad[-1]
+    with pytest.raises(PlanningFailed, match="held cereal_box"):
+        planner.plan_cartesian(CartesianRequest(names, end, (top,), held="cereal_box"))
+    lift = planner.plan_cartesian(CartesianRequest(names, end, (top,), held="box:0.2,0.14,0.05"))
+    assert lift.source == "cartesian"
+    with pytest.raises(PlanningFailed, match="box:X,Y,Z"):
+        planner.plan_cartesian(CartesianRequest(names, end, (top,), held="box:0.2,nan,0.05"))
+
+
 def test_cartesian_failure_reports_the_fraction(planner, cell):
     names = cell.arm.joint_names
     above = planner.library.configurations["above_source"]
