@@ -99,7 +99,8 @@ class PerceptionNode(Node):
         try:
             k = camera_matrix_from_info(msg)
         except MessageConversionError as error:
-            self.get_logger().warn(f"{camera}: bad camera_info: {error}", throttle_duration_sec=5)
+            self.get_logger().warning(f"{camera}: bad camera_info: {error}",
+                                      throttle_duration_sec=5)
             return
         with self._lock:
             self._info[camera] = (k, int(msg.width), int(msg.height))
@@ -111,7 +112,7 @@ class PerceptionNode(Node):
             if kind == "rgb" and msg.encoding not in ("rgb8", "bgr8"):
                 raise MessageConversionError(f"color encoding '{msg.encoding}' is not rgb8/bgr8")
         except MessageConversionError as error:
-            self.get_logger().warn(f"{camera} {kind}: {error}", throttle_duration_sec=5)
+            self.get_logger().warning(f"{camera} {kind}: {error}", throttle_duration_sec=5)
             return
         with self._lock:
             partial = self._partial.get(camera)
@@ -246,7 +247,7 @@ class PerceptionNode(Node):
         level = DiagnosticStatus.OK if result in ("ok", "empty", "nothing_pickable") \
             else DiagnosticStatus.ERROR
         if level == DiagnosticStatus.ERROR:
-            self.get_logger().warn(f"request {key}: {message}")
+            self.get_logger().warning(f"request {key}: {message}")
         values = {"request_id": key, "result": result, "reason": message,
                   "image_stamp_s": "" if image_stamp_s is None else f"{image_stamp_s:.6f}",
                   **(extra or {})}

@@ -26,6 +26,7 @@ class CartesianPath:
     positions_rad: np.ndarray  # (N, dof) joint configurations of the achieved part
     fraction: float  # achieved tool path length / requested [0, 1]
     stop_reason: str  # "" when fraction == 1
+    waypoint_indices: tuple[int, ...] = ()  # index in positions_rad where each waypoint is
 
 
 def interpolate_poses(start_world: np.ndarray, end_world: np.ndarray, step_m: float,
@@ -64,6 +65,7 @@ def straight_line_path(scene: PlanningScene, start_rad: np.ndarray, waypoints_wo
                for a, b in zip(segment_starts, waypoints_world, strict=True)]
     total_m = sum(lengths)
     done_m = 0.0
+    reached: list[int] = []
     for index, (segment_start, target) in enumerate(
             zip(segment_starts, waypoints_world, strict=True)):
         steps = interpolate_poses(segment_start, target, step_m, step_rad)
@@ -92,4 +94,5 @@ def straight_line_path(scene: PlanningScene, start_rad: np.ndarray, waypoints_wo
             q = q_next
             positions.append(q)
         done_m += lengths[index]
-    return CartesianPath(np.array(positions), 1.0, "")
+        reached.append(len(positions) - 1)
+    return CartesianPath(np.array(positions), 1.0, "", tuple(reached))

@@ -235,7 +235,7 @@ class PlannerNode(Node):
 
     def _publish_failure(self, key: str, kind: str, reason: str, total_s: float = 0.0,
                          fraction: float = 0.0) -> None:
-        self.get_logger().warn(f"request {key} ({kind}) failed: {reason}")
+        self.get_logger().warning(f"request {key} ({kind}) failed: {reason}")
         self._status_pub.publish(DiagnosticStatus(
             level=DiagnosticStatus.ERROR, name="planner_node/request", hardware_id=key,
             message=reason, values=key_values({

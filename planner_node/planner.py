@@ -228,11 +228,12 @@ class MotionPlanner:
         return bool(np.max(np.abs(q - start)) < 0.05 and self.scene.is_valid(q, 0.0))
 
     def _timed(self, waypoints: np.ndarray, attached: AttachedBody | None,
-               padding_m: float = 0.0) -> TimedTrajectory:
+               padding_m: float = 0.0, with_accelerations: bool = True) -> TimedTrajectory:
         last_error = None
         for step_rad in (0.1, 0.03, 0.01):
             trajectory = time_optimal(densify(waypoints, step_rad), self.velocity_limits,
-                                      self.acceleration_limits, self.settings.sample_period_s)
+                                      self.acceleration_limits, self.settings.sample_period_s,
+                                      with_accelerations)
             try:
                 self._check_trajectory(trajectory, attached, padding_m)
             except PlanningFailed as error:
@@ -240,6 +241,31 @@ class MotionPlanner:
                 continue
             return trajectory
         raise PlanningFailed(f"the timed path fails its final check: {last_error.reason}")
+
+    def _timed_segments(self, positions: np.ndarray, waypoint_indices) -> TimedTrajectory:
+        """Each straight tool line timed on its own, at rest at its waypoint (a corner between
+        two lines cannot be taken at speed while staying on both). Joined, the points carry no
+        accelerations: the driver's cubic spline may change acceleration where the arm stops
+        and goes on, which a quintic through those points could only do by overshooting."""
+        bounds = [0, *waypoint_indices]
+        spans = [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+        if len(spans) <= 1:
+            return self._timed(positions, None)
+        parts = [self._timed(positions[a:b + 1], None, with_accelerations=False)
+                 for a, b in spans]
+        times, q, qd = [parts[0].times_s], [parts[0].positions_rad], [parts[0].velocities_rad_s]
+        offset = parts[0].duration_s
+        for part in parts[1:]:
+            times.append(part.times_s[1:] + offset)
+            q.append(part.positions_rad[1:])
+            qd.append(part.velocities_rad_s[1:])
+            offset += part.duration_s
+        joined = TimedTrajectory(np.concatenate(times), np.vstack(q), np.vstack(qd), None,
+                                 sum(p.ideal_duration_s for p in parts),
+                                 min(p.velocity_scale for p in parts),
+                                 min(p.acceleration_scale for p in parts))
+        self._check_trajectory(joined, None)
+        return joined
 
     def _check_held_beyond_contact(self, trajectory: TimedTrajectory,
                                    attached: AttachedBody) -> None:
@@ -294,7 +320,7 @@ class MotionPlanner:
                 raise PlanningFailed(
                     f"Cartesian path achieved {100 * line.fraction:.1f} % of the line: "
                     f"{line.stop_reason}", fraction=line.fraction)
-            trajectory = self._timed(line.positions_rad, None)
+            trajectory = self._timed_segments(line.positions_rad, line.waypoint_indices)
             if attached is not None:  # the held body's own final check, past its contact zone
                 self._check_held_beyond_contact(trajectory, attached)
         finally:

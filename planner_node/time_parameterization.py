@@ -39,7 +39,7 @@ class TimedTrajectory:
     times_s: np.ndarray  # (N,)
     positions_rad: np.ndarray  # (N, dof)
     velocities_rad_s: np.ndarray
-    accelerations_rad_s2: np.ndarray
+    accelerations_rad_s2: np.ndarray | None  # None: positions and velocities only (cubic)
     ideal_duration_s: float  # time-optimal at 100 % of the limits, same path
     velocity_scale: float  # fraction of the limits this timing used
     acceleration_scale: float
@@ -108,9 +108,12 @@ def _limit_ratio(times, positions, velocities, accelerations, velocity_rad_s,
 
 
 def time_optimal(waypoints_rad: np.ndarray, velocity_limits_rad_s, acceleration_limits_rad_s2,
-                 sample_period_s: float = 0.02) -> TimedTrajectory:
+                 sample_period_s: float = 0.02,
+                 with_accelerations: bool = True) -> TimedTrajectory:
     """Fastest timing of the path through ``waypoints_rad`` (N, dof) that the driver's spline
-    keeps within the limits, starting and ending at rest."""
+    keeps within the limits, starting and ending at rest. Without accelerations the points
+    carry positions and velocities only, and the driver's spline is cubic (C1: it may change
+    acceleration at a point, as a trajectory that stops and goes on must)."""
     waypoints = _dedupe(np.asarray(waypoints_rad, dtype=float))
     velocity_limits = np.asarray(velocity_limits_rad_s, dtype=float)
     acceleration_limits = np.asarray(acceleration_limits_rad_s2, dtype=float)
@@ -128,7 +131,7 @@ def time_optimal(waypoints_rad: np.ndarray, velocity_limits_rad_s, acceleration_
         times = np.linspace(0.0, trajectory.duration, count)
         positions = trajectory(times)
         velocities = trajectory(times, 1)
-        accelerations = trajectory(times, 2)
+        accelerations = trajectory(times, 2) if with_accelerations else None
         positions[0], positions[-1] = waypoints[0], waypoints[-1]
         velocities[0] = velocities[-1] = 0.0  # at rest at both ends
         ratios = _limit_ratio(times, positions, velocities, accelerations, velocity_limits,

@@ -1,14 +1,372 @@
-"""task_node: not built yet (issue 5). The entry point exists so the package layout, colcon
-install and `ros2 run pick_place_cell task_node` are in place; it says so and exits."""
+"""task_node: runs the bin-transfer program against the cell's topics.
 
-import sys
+The node is the program's ``CellIo``: callbacks only store what arrives (joint states, vacuum,
+planner and perception answers) under one condition variable; the program runs on its own
+thread and waits on that condition with deadlines in sim time (joint-state stamps). It moves the
+arm only with planner trajectories on the driver's trajectory topic and knows the world only
+from perception, joint states and the vacuum signal, never from ground truth. Its progress is on
+``task/status`` (DiagnosticStatus, on every phase change) and its record of every pick on
+``task/report`` (a JSON document in a std_msgs/String, latched) when it finishes.
+"""
 
-EXIT_NOT_IMPLEMENTED = 3
+from __future__ import annotations
+
+import itertools
+import json
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseArray
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Header, String
+from std_srvs.srv import SetBool
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from cell_core.description import load_cell_description
+from cell_core.errors import CellError
+from cell_core.kinematics import ArmKinematics
+from cell_core.msg_to_numpy import joint_state_positions, pose_msg_to_matrix, time_to_seconds
+from cell_core.node_main import run_node
+from cell_core.numpy_to_msg import (
+    joint_trajectory_msg,
+    key_values,
+    matrix_to_pose_msg,
+    seconds_to_time,
+)
+from cell_core.parameters import ParameterSpec, read_parameters
+from task_node.grasp import SeenObject
+from task_node.program import BinTransferProgram, TaskFailed, TaskSettings
+
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ARRIVAL_TOLERANCE_RAD = 0.01
+REST_VELOCITY_RAD_S = 0.02  # below the driver's 0.05 rad/s start tolerance
+
+PARAMETERS = (
+    ParameterSpec("cell_description", "", "path of the cell description YAML; '' = default"),
+    ParameterSpec("mode", "async", "async (overlap sensing and planning with motion) or "
+                  "sequential (sense, plan, move)", choices=("async", "sequential")),
+    ParameterSpec("time_limit_s", 900.0, "scene time limit [s of sim time]", 1.0, 1e6),
+)
+
+
+@dataclass
+class Plan:
+    failed: bool
+    reason: str = ""
+    msg: JointTrajectory | None = None
+    duration_s: float = 0.0
+    ideal_duration_s: float = 0.0
+    final_q: np.ndarray | None = None
+
+
+@dataclass
+class Detection:
+    result: str
+    reason: str
+    picks: list
+    objects: list
+
+
+class TaskNode(Node):
+    def __init__(self):
+        super().__init__("task_node")
+        values = read_parameters(self, PARAMETERS)
+        self.cell = load_cell_description(values["cell_description"] or None)
+        self.arm = self.cell.arm
+        self.kinematics = ArmKinematics(self.arm)
+        self.settings = TaskSettings(mode=values["mode"], time_limit_s=values["time_limit_s"])
+        self.fatal_error = None
+        self._condition = threading.Condition()
+        self._joint = None  # (stamp_s, positions, velocities)
+        self._vacuum = False
+        self._library = None
+        self._plans: dict[str, dict] = {}
+        self._detections: dict[str, dict] = {}
+        self._latest_picks = {}
+        self._latest_objects = {}
+        self._counter = itertools.count(1)
+        self._stop = threading.Event()
+        group = ReentrantCallbackGroup()
+        sub = self.create_subscription
+        sub(JointState, "joint_states", self._on_joints, RELIABLE, callback_group=group)
+        sub(Bool, "gripper/vacuum", self._on_vacuum, RELIABLE, callback_group=group)
+        sub(DiagnosticStatus, "planner/library", self._on_library, LATCHED, callback_group=group)
+        sub(JointTrajectory, "planner/trajectory", self._on_plan, RELIABLE, callback_group=group)
+        sub(DiagnosticStatus, "planner/status", self._on_plan_status, RELIABLE,
+            callback_group=group)
+        sub(DiagnosticStatus, "perception/status", self._on_detection_status, RELIABLE,
+            callback_group=group)
+        sub(PoseArray, "perception/picks", self._on_picks, RELIABLE, callback_group=group)
+        sub(MarkerArray, "perception/objects", self._on_objects, RELIABLE, callback_group=group)
+        self._trajectory_pub = self.create_publisher(JointTrajectory,
+                                                     "arm_controller/joint_trajectory", RELIABLE)
+        self._joint_request_pub = self.create_publisher(JointTrajectory, "planner/joint_request",
+                                                        RELIABLE)
+        self._waypoints_pub = self.create_publisher(PoseArray, "planner/cartesian_request",
+                                                    RELIABLE)
+        self._start_pub = self.create_publisher(JointState, "planner/cartesian_request/start",
+                                                RELIABLE)
+        self._detect_pub = self.create_publisher(Header, "perception/detect", RELIABLE)
+        self._status_pub = self.create_publisher(DiagnosticStatus, "task/status", RELIABLE)
+        self._report_pub = self.create_publisher(String, "task/report", LATCHED)
+        self._suction = self.create_client(SetBool, "gripper/set_suction", callback_group=group)
+        self.program = BinTransferProgram(self, self.settings)
+        self._thread = threading.Thread(target=self._run, name="task", daemon=True)
+        self._thread.start()
+
+    # --- callbacks: store and notify ---------------------------------------------------------
+    def _notify(self, update) -> None:
+        with self._condition:
+            update()
+            self._condition.notify_all()
+
+    def _on_joints(self, msg):
+        try:
+            q = joint_state_positions(msg, self.arm.joint_names)
+        except CellError:
+            return
+        index = {n: i for i, n in enumerate(msg.name)}
+        v = np.array([msg.velocity[index[n]] if len(msg.velocity) == len(msg.name) else 0.0
+                      for n in self.arm.joint_names])
+        self._notify(lambda: setattr(self, "_joint", (time_to_seconds(msg.header.stamp), q, v)))
+
+    def _on_vacuum(self, msg):
+        self._notify(lambda: setattr(self, "_vacuum", bool(msg.data)))
+
+    def _on_library(self, msg):
+        values = {v.key: v.value for v in msg.values}
+        self._notify(lambda: setattr(self, "_library", values))
+
+    def _on_plan(self, msg):
+        key = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
+        self._notify(lambda: self._plans.setdefault(key, {}).update(msg=msg))
+
+    def _on_plan_status(self, msg):
+        values = {v.key: v.value for v in msg.values}
+        self._notify(lambda: self._plans.setdefault(msg.hardware_id, {}).update(status=values))
+
+    def _on_picks(self, msg):
+        stamp = round(time_to_seconds(msg.header.stamp), 6)
+        self._notify(lambda: self._latest_picks.update({stamp: msg}))
+
+    def _on_objects(self, msg):
+        stamp = round(time_to_seconds(msg.markers[0].header.stamp), 6) if msg.markers else None
+        if stamp is not None:
+            self._notify(lambda: self._latest_objects.update({stamp: msg}))
+
+    def _on_detection_status(self, msg):
+        values = {v.key: v.value for v in msg.values}
+        self._notify(lambda: self._detections.update({msg.hardware_id: values}))
+
+    # --- CellIo: time, state ----------------------------------------------------------------
+    def _wait(self, predicate, timeout_s: float, what: str):
+        """Wait (sim time) for ``predicate``; TaskFailed when the deadline passes."""
+        deadline = None
+        wall_deadline = time.monotonic() + max(timeout_s * 20, 30.0)  # a stopped clock
+        with self._condition:
+            while not self._stop.is_set():
+                result = predicate()
+                if result:
+                    return result
+                now = self._joint[0] if self._joint else None
+                if now is not None:
+                    deadline = deadline if deadline is not None else now + timeout_s
+                    if now > deadline:
+                        break
+                if time.monotonic() > wall_deadline:
+                    break
+                self._condition.wait(0.05)
+        raise TaskFailed(f"waited {timeout_s} s (sim) for {what}")
+
+    def now_s(self) -> float:
+        return self._joint[0] if self._joint else 0.0
+
+    def current_q(self) -> np.ndarray:
+        return self._joint[1].copy()
+
+    def arm_moving(self) -> bool:
+        return self._joint is not None and float(np.max(np.abs(self._joint[2]))) > 1e-3
+
+    def tool_pose(self, q) -> np.ndarray:
+        return self.kinematics.tool_pose_world(q)
+
+    def named(self) -> dict:
+        return self._named
+
+    def wait_ready(self) -> dict:
+        self._wait(lambda: self._library is not None and self._joint is not None, 300.0,
+                   "the planner's motion library and joint states")
+        self._wait(lambda: self._detect_pub.get_subscription_count() > 0
+                   and self._suction.service_is_ready(), 60.0, "perception and the gripper")
+        self._named = {k.split("/", 1)[1]: np.array([float(x) for x in v.split(",")])
+                       for k, v in self._library.items() if k.startswith("configuration/")}
+        return self._named
+
+    def wait_until(self, time_s: float) -> None:
+        self._wait(lambda: self.now_s() >= time_s, max(time_s - self.now_s(), 0.0) + 5.0,
+                   f"sim time {time_s:.2f}")
+
+    # --- CellIo: planning -------------------------------------------------------------------
+    def _stamp(self):
+        return seconds_to_time(self.now_s() + next(self._counter) * 1e-6)
+
+    def plan_joint(self, start, goal, options: str) -> str:
+        msg = joint_trajectory_msg(self.arm.joint_names, [0.0, 1.0], [start, goal],
+                                   [np.zeros(self.arm.dof)] * 2)
+        msg.header.stamp, msg.header.frame_id = self._stamp(), options
+        self._joint_request_pub.publish(msg)
+        return f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
+
+    def plan_cartesian(self, start, poses, options: str) -> str:
+        stamp = self._stamp()
+        waypoints = PoseArray()
+        waypoints.header.stamp, waypoints.header.frame_id = stamp, self.cell.world_frame
+        waypoints.poses = [matrix_to_pose_msg(p) for p in poses]
+        state = JointState()
+        state.header.stamp, state.header.frame_id = stamp, options
+        state.name = list(self.arm.joint_names)
+        state.position = [float(v) for v in start]
+        self._waypoints_pub.publish(waypoints)
+        self._start_pub.publish(state)
+        return f"{stamp.sec}.{stamp.nanosec:09d}"
+
+    def wait_plan(self, key: str, timeout_s: float) -> Plan:
+        def answered():
+            entry = self._plans.get(key, {})
+            status = entry.get("status")
+            return status is not None and (status["result"] != "ok" or "msg" in entry)
+        try:
+            self._wait(answered, timeout_s, f"plan {key}")
+        except TaskFailed as error:
+            return Plan(True, str(error))
+        with self._condition:
+            entry = self._plans.pop(key)
+        status = entry["status"]
+        if status["result"] != "ok":
+            return Plan(True, status.get("reason", "failed"))
+        msg = entry["msg"]
+        final = np.array(msg.points[-1].positions)
+        return Plan(False, "", msg, time_to_seconds(msg.points[-1].time_from_start),
+                    float(status.get("ideal_duration_s", 0.0)), final)
+
+    # --- CellIo: motion ---------------------------------------------------------------------
+    def start(self, plan: Plan) -> None:
+        plan.msg.header.stamp = seconds_to_time(0.0)  # start on receipt
+        plan.sent_s = self.now_s()
+        self._trajectory_pub.publish(plan.msg)
+
+    def wait_arrival(self, plan: Plan, contact: bool = False) -> np.ndarray:
+        """MoveIt's execution monitoring: at the goal by 1.1 x duration + 0.5 s. A move into
+        contact ends where the object stops it: then it has arrived once it has come to rest
+        after its duration."""
+        end_s = plan.sent_s + plan.duration_s
+
+        def arrived():
+            state = self._joint
+            if state is None or state[0] < end_s:
+                return False
+            resting = float(np.max(np.abs(state[2]))) < REST_VELOCITY_RAD_S
+            if contact:
+                return resting
+            return resting and \
+                float(np.max(np.abs(state[1] - plan.final_q))) < ARRIVAL_TOLERANCE_RAD
+        self._wait(arrived, 1.1 * plan.duration_s + 0.5, "the arm at the trajectory's goal")
+        return self.current_q()
+
+    def execute(self, plan: Plan, contact: bool = False) -> np.ndarray:
+        self.start(plan)
+        return self.wait_arrival(plan, contact)
+
+    # --- CellIo: suction --------------------------------------------------------------------
+    def set_suction(self, on: bool) -> None:
+        request = SetBool.Request()
+        request.data = on
+        future = self._suction.call_async(request)
+        self._wait(future.done, 2.0, f"the suction service ({'on' if on else 'off'})")
+
+    def vacuum(self) -> bool:
+        return self._vacuum
+
+    def wait_vacuum(self, value: bool, timeout_s: float) -> bool:
+        try:
+            self._wait(lambda: self._vacuum == value, timeout_s, "the vacuum signal")
+            return True
+        except TaskFailed:
+            return False
+
+    # --- CellIo: perception -----------------------------------------------------------------
+    def request_detection(self, not_before_s: float) -> str:
+        header = Header()
+        header.stamp, header.frame_id = seconds_to_time(not_before_s), "source"
+        self._detect_pub.publish(header)
+        return f"{header.stamp.sec}.{header.stamp.nanosec:09d}"
+
+    def wait_detection(self, key: str, timeout_s: float) -> Detection:
+        status = self._wait(lambda: self._detections.get(key), timeout_s, f"detection {key}")
+        if status["result"] == "error":
+            return Detection("error", status.get("reason", ""), [], [])
+        stamp = round(float(status["image_stamp_s"]), 6)
+        self._wait(lambda: stamp in self._latest_picks and (
+            stamp in self._latest_objects or status["objects"] == "0"), 5.0,
+            "the detection's picks and objects")
+        picks = [pose_msg_to_matrix(p) for p in self._latest_picks[stamp].poses]
+        objects = []
+        for marker in getattr(self._latest_objects.get(stamp), "markers", []):
+            if marker.ns == "picks":
+                continue
+            objects.append(SeenObject(marker.ns, pose_msg_to_matrix(marker.pose),
+                                      np.array([marker.scale.x, marker.scale.y, marker.scale.z]),
+                                      marker.type == marker.CYLINDER))
+        return Detection(status["result"], status.get("reason", ""), picks, objects)
+
+    # --- reporting --------------------------------------------------------------------------
+    def report_phase(self, phase: str, program) -> None:
+        self._status_pub.publish(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="task_node", message=phase,
+            values=key_values({"phase": phase, "transferred": program.transferred,
+                               "attempts": len(program.picks),
+                               "failed_attempts": program.failed_attempts,
+                               "mode": self.settings.mode, "sim_time_s": f"{self.now_s():.3f}"})))
+
+    def _run(self) -> None:
+        try:
+            reason = self.program.run()
+        except (TaskFailed, CellError) as error:
+            reason = f"failed: {error}"
+            self.get_logger().error(reason)
+        self._publish_report(reason)
+
+    def _publish_report(self, reason: str) -> None:
+        program = self.program
+        report = {
+            "stop_reason": reason, "mode": self.settings.mode,
+            "transferred": program.transferred, "attempts": len(program.picks),
+            "failed_attempts": program.failed_attempts,
+            "picks": [vars(p) for p in program.picks],
+            "motion": program.motion_intervals, "sensing": program.sensing_intervals,
+            "planning": program.planning_intervals, "end_s": self.now_s(),
+        }
+        self._report_pub.publish(String(data=json.dumps(report, default=float)))
+        self.report_phase("done" if not reason.startswith("failed") else "failed", program)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
 
 
 def main(args=None) -> int:
-    print("task_node is not implemented yet (issue 5); nothing was started.", file=sys.stderr)
-    return EXIT_NOT_IMPLEMENTED
+    from rclpy.executors import MultiThreadedExecutor
+
+    return run_node(TaskNode, args, executor_factory=lambda: MultiThreadedExecutor(3))
 
 
 if __name__ == "__main__":

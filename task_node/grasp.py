@@ -1,0 +1,71 @@
+"""Grasp geometry for the task: tool poses around a pick and the box the held object fills.
+
+Pure numpy. The suction cup is symmetric about its axis, so the task turns each pick about the
+approach axis to the tool yaw the arm already has (least wrist motion); the object seen at the
+pick becomes the held body the planner checks lifts with, as the box it fills in tool axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SeenObject:
+    """An object as perception published it (a marker): pose, size, shape."""
+
+    name: str
+    pose_world: np.ndarray  # (4, 4)
+    size_m: np.ndarray  # (3,)
+    cylinder: bool
+
+
+def keep_yaw(pick_pose_world: np.ndarray, current_tool_world: np.ndarray) -> np.ndarray:
+    """The pick pose turned about its z axis so its x axis is as close as possible to the
+    current tool x axis."""
+    z = pick_pose_world[:3, 2]
+    x = current_tool_world[:3, 0] - z * float(current_tool_world[:3, 0] @ z)
+    if np.linalg.norm(x) < 1e-6:
+        return pick_pose_world.copy()
+    x /= np.linalg.norm(x)
+    pose = pick_pose_world.copy()
+    pose[:3, 0], pose[:3, 1] = x, np.cross(z, x)
+    return pose
+
+
+def along_tool_z(pose_world: np.ndarray, distance_m: float) -> np.ndarray:
+    """The pose moved ``distance_m`` along its own z (negative: back out of the face)."""
+    moved = pose_world.copy()
+    moved[:3, 3] += pose_world[:3, 2] * distance_m
+    return moved
+
+
+def object_at(pick_pose_world: np.ndarray, objects: list[SeenObject]) -> SeenObject | None:
+    """The object whose surface the pick point lies on (within 1 cm)."""
+    best, best_distance = None, 0.01
+    for candidate in objects:
+        local = (pick_pose_world[:3, 3] - candidate.pose_world[:3, 3]) @ \
+            candidate.pose_world[:3, :3]
+        half = candidate.size_m / 2
+        outside = np.maximum(np.abs(local) - half, 0.0)
+        distance = float(np.linalg.norm(outside)) if outside.any() else \
+            float(np.min(half - np.abs(local)))
+        if distance <= best_distance:
+            best, best_distance = candidate, distance
+    return best
+
+
+def held_box_in_tool(seen: SeenObject, tool_pose_world: np.ndarray,
+                     margin_m: float = 0.01) -> tuple[float, float, float]:
+    """Extents (x, y, z) of the box the held object fills in tool axes (its corners' bounding
+    box, plus a margin; z measured from the lip down)."""
+    half = seen.size_m / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    world = (corners * half) @ seen.pose_world[:3, :3].T + seen.pose_world[:3, 3]
+    local = (world - tool_pose_world[:3, 3]) @ tool_pose_world[:3, :3]
+    x = 2 * float(np.max(np.abs(local[:, 0]))) + margin_m
+    y = 2 * float(np.max(np.abs(local[:, 1]))) + margin_m
+    z = float(np.max(local[:, 2])) + margin_m
+    return x, y, max(z, margin_m)

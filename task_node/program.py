@@ -1,0 +1,349 @@
+"""The bin-transfer task program: every phase and transition of a pick cycle, in one place.
+
+No rclpy here: the program runs on its own thread and talks to the cell through ``CellIo``
+(the node implements it over topics; tests can fake it). Every wait has a deadline. A cycle:
+
+    SENSE ─> PLAN_DESCEND ─> DESCEND (suction on) ─> GRASP? ──no──> RETREAT ─> SENSE
+                                                       │yes
+    RETURN <─ RELEASE (suction off) <─ TRANSFER <─ LIFT
+
+Async mode (the warehouse pipeline's overlap): the transfer and return motions are requested
+while the arm descends; once the arm carrying object k is well out of the source camera's view
+(a share of the way through the transfer), the source bin is sensed and object k+1's descend is
+planned from the above-source configuration, so both are ready when the arm comes back.
+Sequential mode (the baseline): sense, then plan, then move, nothing ahead. Everything else is
+the same. Every pick records when the arm moved and when it waited, and for what.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cell_core.errors import CellError
+from task_node.grasp import along_tool_z, held_box_in_tool, keep_yaw, object_at
+
+CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
+
+
+class Phase(enum.Enum):
+    STARTING = "starting"
+    SENSE = "sense"
+    PLAN_DESCEND = "plan_descend"
+    DESCEND = "descend"
+    GRASP = "grasp"
+    LIFT = "lift"
+    TRANSFER = "transfer"
+    RELEASE = "release"
+    RETURN = "return"
+    RETREAT = "retreat"
+    DONE = "done"
+    FAILED = "failed"
+
+
+class TaskFailed(CellError):
+    pass
+
+
+@dataclass(frozen=True)
+class TaskSettings:
+    mode: str = "async"  # async or sequential
+    approach_m: float = 0.08  # pre-pick offset along the face normal [m]
+    press_m: float = 0.006  # how far past the face the cup is driven (bellows) [m]
+    grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
+    release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
+    sense_after_fraction: float = 0.35  # of the transfer, before the source view is clear
+    max_attempts_per_object: int = 3
+    empty_detections_to_stop: int = 2
+    time_limit_s: float = 900.0  # scene time limit [s of sim time]
+    plan_timeout_s: float = 10.0
+    detect_timeout_s: float = 10.0
+
+
+@dataclass
+class PickRecord:
+    index: int
+    object_name: str = ""
+    started_s: float = 0.0
+    ended_s: float = 0.0
+    result: str = ""  # transferred, no_seal, dropped, plan_failed
+    phases: list = field(default_factory=list)  # (phase, start_s, end_s)
+    waits: list = field(default_factory=list)  # (for what, start_s, end_s)
+    ideal_s: float = 0.0  # sum of the planner's time-optimal durations of its motions
+
+
+class BinTransferProgram:
+    def __init__(self, io, settings: TaskSettings):
+        self.io = io
+        self.settings = settings
+        self.phase = Phase.STARTING
+        self.picks: list[PickRecord] = []
+        self.transferred = 0
+        self.failed_attempts = 0
+        self.stop_reason = ""
+        self.motion_intervals: list[tuple[float, float, str]] = []
+        self.sensing_intervals: list[tuple[float, float]] = []
+        self.planning_intervals: list[tuple[float, float]] = []
+
+    # --- small helpers -----------------------------------------------------------------------
+    def _enter(self, phase: Phase, record: PickRecord | None = None) -> None:
+        now = self.io.now_s()
+        if record is not None:
+            if record.phases and record.phases[-1][2] is None:
+                name, start, _ = record.phases[-1]
+                record.phases[-1] = (name, start, now)
+            record.phases.append((phase.value, now, None))
+        self.phase = phase
+        self.io.report_phase(phase.value, self)
+
+    def _close(self, record: PickRecord) -> None:
+        now = self.io.now_s()
+        if record.phases and record.phases[-1][2] is None:
+            name, start, _ = record.phases[-1]
+            record.phases[-1] = (name, start, now)
+        record.ended_s = now
+
+    def _wait_plan(self, key, record: PickRecord | None, what: str):
+        """The planner's answer to ``key``; the arm standing still meanwhile is a wait."""
+        started = self.io.now_s()
+        result = self.io.wait_plan(key, self.settings.plan_timeout_s)
+        ended = self.io.now_s()
+        if record is not None and ended - started > 1e-3 and not self.io.arm_moving():
+            record.waits.append((f"planning {what}", started, ended))
+        return result
+
+    def _execute(self, plan, label: str, record: PickRecord, contact: bool = False):
+        started = self.io.now_s()
+        final = self.io.execute(plan, contact) if contact else self.io.execute(plan)
+        self.motion_intervals.append((started, self.io.now_s(), label))
+        record.ideal_s += plan.ideal_duration_s
+        return final
+
+    def _sense(self, not_before_s: float):
+        key = self.io.request_detection(not_before_s)
+        return key
+
+    def _wait_detection(self, key, record: PickRecord | None):
+        started = self.io.now_s()
+        detection = self.io.wait_detection(key, self.settings.detect_timeout_s)
+        ended = self.io.now_s()
+        self.sensing_intervals.append((started, ended))
+        if record is not None and ended - started > 1e-3 and not self.io.arm_moving():
+            record.waits.append(("sensing", started, ended))
+        return detection
+
+    # --- the program -------------------------------------------------------------------------
+    def run(self) -> str:
+        io, settings = self.io, self.settings
+        named = io.wait_ready()
+        above_source, above_target = named["above_source"], named["above_target"]
+        start_s = io.now_s()
+        first = PickRecord(0, started_s=start_s)
+        self._enter(Phase.STARTING, first)
+        # From where the arm stands (the driver checks it is still there when it runs).
+        to_source = self._wait_plan(io.plan_joint(io.current_q(), above_source, "start=planned"),
+                                    None, "start")
+        if to_source.failed:
+            raise TaskFailed(f"cannot reach above the source bin: {to_source.reason}")
+        self._execute(to_source, "to source", first)
+        detection_key = self._sense(io.now_s())
+        empty_in_a_row = 0
+        attempts_by_object: dict[str, int] = {}
+        index = 0
+        planned_descend = None  # (plan key, pick, object) planned ahead in async mode
+        while True:
+            if io.now_s() - start_s > settings.time_limit_s:
+                self.stop_reason = f"scene time limit {settings.time_limit_s:.0f} s"
+                break
+            index += 1
+            record = PickRecord(index, started_s=io.now_s())
+            self.picks.append(record)
+            self._enter(Phase.SENSE, record)
+            if planned_descend is None:
+                detection = self._wait_detection(detection_key, record)
+                if detection.result == "empty":
+                    empty_in_a_row += 1
+                    if empty_in_a_row >= settings.empty_detections_to_stop:
+                        self.picks.pop()
+                        self.stop_reason = "source bin empty"
+                        break
+                    detection_key = self._sense(io.now_s())
+                    self.picks.pop()
+                    index -= 1
+                    continue
+                empty_in_a_row = 0
+                choice = self._choose(detection, attempts_by_object)
+                if choice is None:
+                    self.picks.pop()
+                    self.stop_reason = ("nothing pickable left: "
+                                        f"{detection.reason or detection.result}")
+                    break
+                pick, seen = choice
+                self._enter(Phase.PLAN_DESCEND, record)
+                descend_key = self._request_descend(above_source, pick)
+            else:
+                descend_key, pick, seen = planned_descend
+                planned_descend = None
+                self._enter(Phase.PLAN_DESCEND, record)
+            record.object_name = seen.name if seen else "unknown"
+            descend = self._wait_plan(descend_key, record, "descend")
+            if descend.failed:
+                record.result = "plan_failed"
+                attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
+                self.failed_attempts += 1
+                self._close(record)
+                detection_key = self._sense(io.now_s())
+                continue
+            pick_tool = pick["contact"]
+            held = "box:{:.3f},{:.3f},{:.3f}".format(*held_box_in_tool(seen, pick_tool)) \
+                if seen else "envelope"
+            # Ahead of time in both modes: these do not depend on what the cameras see.
+            lift_key = io.plan_cartesian(descend.final_q,
+                                         [pick["pre"], io.tool_pose(above_source)],
+                                         f"held={held};start=planned")
+            if settings.mode == "async":
+                transfer_key = io.plan_joint(above_source, above_target,
+                                             "held=envelope;start=planned")
+                return_key = io.plan_joint(above_target, above_source, "start=planned")
+            self._enter(Phase.DESCEND, record)
+            io.set_suction(True)
+            at_contact = self._execute(descend, "descend", record, contact=True)
+            self._enter(Phase.GRASP, record)
+            sealed = io.wait_vacuum(True, settings.grasp_wait_s)
+            lift = self._wait_plan(lift_key, record, "lift")
+            if float(np.max(np.abs(at_contact - descend.final_q))) > CONTACT_REPLAN_RAD:
+                # The object stopped the cup short of the planned contact: lift from there.
+                lift = self._wait_plan(io.plan_cartesian(
+                    io.current_q(), [pick["pre"], io.tool_pose(above_source)],
+                    f"held={held};start=current"), record, "lift")
+            if lift.failed:  # lift without the held body: the check is then the arm's only
+                lift = self._wait_plan(io.plan_cartesian(
+                    io.current_q(), [pick["pre"], io.tool_pose(above_source)],
+                    "start=current"), record, "lift")
+            if not sealed:
+                self._enter(Phase.RETREAT, record)
+                io.set_suction(False)
+                if not lift.failed:
+                    self._execute(lift, "retreat", record)
+                record.result = "no_seal"
+                self.failed_attempts += 1
+                attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
+                self._close(record)
+                detection_key = self._sense(io.now_s())
+                continue
+            self._enter(Phase.LIFT, record)
+            if lift.failed:
+                raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
+            self._execute(lift, "lift", record)
+            if settings.mode != "async":
+                transfer_key = io.plan_joint(above_source, above_target,
+                                             "held=envelope;start=planned")
+            transfer = self._wait_plan(transfer_key, record, "transfer")
+            if transfer.failed:
+                raise TaskFailed(f"no transfer motion: {transfer.reason}")
+            self._enter(Phase.TRANSFER, record)
+            sense_at = io.now_s() + settings.sense_after_fraction * transfer.duration_s
+            if settings.mode == "async":
+                self._execute_and_sense(transfer, "transfer", record, sense_at)
+                detection_key = self._pending_detection
+            else:
+                self._execute(transfer, "transfer", record)
+            self._enter(Phase.RELEASE, record)
+            still_held = io.vacuum()
+            io.set_suction(False)
+            io.wait_vacuum(False, settings.release_wait_s)
+            if still_held:
+                record.result = "transferred"
+                self.transferred += 1
+            else:
+                record.result = "dropped"
+                self.failed_attempts += 1
+            if settings.mode != "async":
+                return_key = io.plan_joint(above_target, above_source, "start=planned")
+            back = self._wait_plan(return_key, record, "return")
+            if back.failed:
+                raise TaskFailed(f"no return motion: {back.reason}")
+            self._enter(Phase.RETURN, record)
+            if settings.mode == "async":
+                planned_descend = self._return_and_plan_next(back, record, detection_key,
+                                                             attempts_by_object, above_source)
+                if planned_descend == "empty" or planned_descend == "nothing":
+                    detection_key = self._sense(io.now_s())
+                    planned_descend = None
+            else:
+                self._execute(back, "return", record)
+                detection_key = self._sense(io.now_s())
+            self._close(record)
+        self._enter(Phase.DONE)
+        return self.stop_reason
+
+    # --- overlap ----------------------------------------------------------------------------
+    def _execute_and_sense(self, plan, label, record, sense_at_s: float) -> None:
+        """Run ``plan``; once the arm is ``sense_after_fraction`` through it, ask the cameras."""
+        started = self.io.now_s()
+        self.io.start(plan)
+        self.io.wait_until(sense_at_s)
+        self._pending_detection = self._sense(self.io.now_s())
+        self.io.wait_arrival(plan)
+        self.motion_intervals.append((started, self.io.now_s(), label))
+        record.ideal_s += plan.ideal_duration_s
+
+    def _return_and_plan_next(self, back, record, detection_key, attempts_by_object,
+                              above_source):
+        """Start the return; meanwhile take the detection and plan the next descend."""
+        io = self.io
+        started = io.now_s()
+        io.start(back)
+        detection = io.wait_detection(detection_key, self.settings.detect_timeout_s)
+        self.sensing_intervals.append((started, io.now_s()))
+        ahead = None
+        if detection.result == "ok":
+            choice = self._choose(detection, attempts_by_object)
+            if choice is not None:
+                pick, seen = choice
+                plan_started = io.now_s()
+                ahead = (self._request_descend(above_source, pick), pick, seen)
+                self.planning_intervals.append((plan_started, io.now_s()))
+            else:
+                ahead = "nothing"
+        else:
+            ahead = "empty"
+        io.wait_arrival(back)
+        self.motion_intervals.append((started, io.now_s(), "return"))
+        record.ideal_s += back.ideal_duration_s
+        return ahead
+
+    # --- choices ----------------------------------------------------------------------------
+    def _choose(self, detection, attempts_by_object):
+        """Perception's best pick that has not failed too often, with the object it is on."""
+        for pick_pose in detection.picks:
+            if attempts_by_object.get(_key_pose(pick_pose), 0) >= \
+                    self.settings.max_attempts_per_object:
+                continue
+            seen = object_at(pick_pose, detection.objects)
+            return self._pick_poses(pick_pose), seen
+        return None
+
+    def _pick_poses(self, pick_pose_world):
+        current = self.io.tool_pose(self.io.named()["above_source"])
+        contact = keep_yaw(pick_pose_world, current)
+        return {"pose": pick_pose_world,
+                "contact": along_tool_z(contact, self.settings.press_m),
+                "pre": along_tool_z(contact, -self.settings.approach_m)}
+
+    def _request_descend(self, above_source, pick):
+        return self.io.plan_cartesian(above_source, [pick["pre"], pick["contact"]],
+                                      "start=planned")
+
+
+def _key_pose(pose_world: np.ndarray) -> str:
+    """Picks within 2 cm count as the same object for the attempt limit."""
+    x, y, z = (math.floor(v / 0.02) for v in pose_world[:3, 3])
+    return f"{x},{y},{z}"
+
+
+def _key(pick) -> str:
+    return _key_pose(pick["pose"])
