@@ -1,0 +1,6 @@
+# task_node parameters (declared in task_node/node.py with type and range).
+task_node:
+  ros__parameters:
+    cell_description: ""         # path of the cell YAML; "" = config/cells/bin_transfer.yaml
+    mode: "async"                # async: sense and plan while the arm moves; sequential: baseline
+    time_limit_s: 900.0          # scene time limit [s of sim time]
