@@ -34,7 +34,7 @@ from cell_core.msg_to_numpy import (
     time_to_seconds,
 )
 from cell_core.node_main import run_node
-from cell_core.numpy_to_msg import image_msg, key_values, matrix_to_pose_msg
+from cell_core.numpy_to_msg import image_msg, key_values, matrix_to_pose_msg, seconds_to_time
 from cell_core.parameters import read_parameters
 from perception_node.annotate import annotate
 from perception_node.config import PARAMETERS, PerceptionConfig
@@ -204,7 +204,7 @@ class PerceptionNode(Node):
     def _publish_detection(self, request: Request, frame: Frame, detection: Detection, k,
                            latency_ms: float) -> None:
         camera = self.cell.cameras[request.camera]
-        stamp = frame_stamp(frame.stamp_s)
+        stamp = seconds_to_time(frame.stamp_s)
         world = self.cell.world_frame
         picks = PoseArray()
         picks.header.stamp, picks.header.frame_id = stamp, world
@@ -260,12 +260,6 @@ class PerceptionNode(Node):
         self._worker.join(timeout=5.0)
 
 
-def frame_stamp(stamp_s: float):
-    from cell_core.numpy_to_msg import seconds_to_time
-
-    return seconds_to_time(stamp_s)
-
-
 def _object_marker(fit, index: int, stamp, frame_id: str) -> Marker:
     marker = Marker()
     marker.header.stamp, marker.header.frame_id = stamp, frame_id
@@ -283,10 +277,10 @@ def _pick_marker(pick, index: int, stamp, frame_id: str) -> Marker:
     marker = Marker()
     marker.header.stamp, marker.header.frame_id = stamp, frame_id
     marker.ns, marker.id, marker.action, marker.type = "picks", index, Marker.ADD, Marker.ARROW
-    approach = pick.tool_pose_world.copy()  # arrow along the tool z: from above, into the face
-    approach[:3, 3] -= approach[:3, 2] * 0.08
-    start = approach[:3, 3]
-    marker.pose = matrix_to_pose_msg(_x_along(pick.tool_pose_world[:3, 2], start))
+    # An 8 cm arrow along the approach (tool z), ending at the pick point on the face.
+    z_axis = pick.tool_pose_world[:3, 2]
+    start = pick.tool_pose_world[:3, 3] - z_axis * 0.08
+    marker.pose = matrix_to_pose_msg(_x_along(z_axis, start))
     marker.scale.x, marker.scale.y, marker.scale.z = 0.08, 0.006, 0.006
     marker.color.r, marker.color.g, marker.color.b, marker.color.a = 1.0, 1.0, 1.0, 1.0
     marker.text = f"rank {index + 1} clearance_mm={1000 * pick.clearance_m:.0f}"
