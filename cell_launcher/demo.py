@@ -95,8 +95,6 @@ def main(argv=None) -> int:
     domain_id = int(os.environ.get("ROS_DOMAIN_ID", random.SystemRandom().randint(1, 100)))
     console.print(f"[bold]pick_place_cell demo[/bold]: seed {args.seed}, mode {args.mode}, "
                   f"real-time factor {args.rtf}; ROS_DOMAIN_ID={domain_id}, logs in {out}")
-    console.print("Bins stay at their nominal poses for now: the planner does not yet take the "
-                  "bin poses perception measures (issue 5).")
     stop = {"requested": False}
     signal.signal(signal.SIGINT, lambda *_: stop.update(requested=True))
     signal.signal(signal.SIGTERM, lambda *_: stop.update(requested=True))
@@ -109,7 +107,8 @@ def main(argv=None) -> int:
         with NodeProcesses(domain_id, log_dir=out) as processes:
             node_parameters = {
                 "sim_bridge_node": {"seed": args.seed, "object_count": args.objects,
-                                    "real_time_factor": args.rtf, "randomize_bins": False},
+                                    "real_time_factor": args.rtf},
+                "planner_node": {"bins_from_perception": True},
                 "task_node": {"mode": args.mode},
             }
             nodes = {name: processes.start_node(name, params_files=[params_file(name)],

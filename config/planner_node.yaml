@@ -9,4 +9,6 @@ planner_node:
     collision_padding_m: 0.01    # clearance planned motions keep [m]
     start_tolerance_rad: 0.05    # start=current requests: max distance from /joint_states [rad]
     sample_period_s: 0.02        # time between trajectory points [s]
+    bins_from_perception: false  # plan with perception/bins (the demo sets true)
+    bins_wait_s: 60.0            # wait this long for them, then use the nominal poses [s]
     pairing_timeout_s: 1.0       # how long half a Cartesian request waits for the other [s]

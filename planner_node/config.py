@@ -22,6 +22,10 @@ PARAMETERS = (
     ParameterSpec("start_tolerance_rad", 0.05, "largest distance of a start=current request's "
                   "start from the latest /joint_states [rad]", 0.001, 1.0),
     ParameterSpec("sample_period_s", 0.02, "time between trajectory points [s]", 0.004, 0.1),
+    ParameterSpec("bins_from_perception", False, "plan with the bin poses perception publishes "
+                  "on perception/bins (waits for both before building the motion library)"),
+    ParameterSpec("bins_wait_s", 60.0, "how long to wait for them before using the nominal "
+                  "poses [s]", 1.0, 3600.0),
     ParameterSpec("pairing_timeout_s", 1.0, "how long half a Cartesian request waits for its "
                   "other half [s]", 0.05, 10.0),
 )
@@ -42,6 +46,8 @@ class PlannerConfig:
     collision_padding_m: float
     start_tolerance_rad: float
     sample_period_s: float
+    bins_from_perception: bool
+    bins_wait_s: float
     pairing_timeout_s: float
 
     @classmethod

@@ -9,6 +9,7 @@ when. Interfaces: docs/interfaces.md.
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -19,6 +20,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
 
 from cell_core.description import load_cell_description
 from cell_core.errors import MessageConversionError
@@ -26,6 +28,7 @@ from cell_core.msg_to_numpy import joint_state_positions, pose_msg_to_matrix
 from cell_core.node_main import run_node
 from cell_core.numpy_to_msg import joint_trajectory_msg, key_values
 from cell_core.parameters import read_parameters
+from planner_node.bin_markers import bin_poses_from_markers
 from planner_node.config import PARAMETERS, PlannerConfig, default_cache_dir
 from planner_node.motion_library import LibrarySettings
 from planner_node.planner import (
@@ -76,6 +79,9 @@ class PlannerNode(Node):
                                  self._on_cartesian_waypoints, REQUESTS_QOS)
         self.create_subscription(JointState, "planner/cartesian_request/start",
                                  self._on_cartesian_start, REQUESTS_QOS)
+        self._measured_bins: dict = {}
+        self._bins_lock = threading.Lock()
+        self.create_subscription(MarkerArray, "perception/bins", self._on_bins, REQUESTS_QOS)
         self.create_timer(0.1, self._expire_halves)
         self._worker = threading.Thread(target=self._work, name="planner", daemon=True)
         self._worker.start()
@@ -87,6 +93,27 @@ class PlannerNode(Node):
         except MessageConversionError:  # a joint state without our arm's joints is not ours
             return
         self._latest_joints = (time.monotonic(), positions)
+
+    def _on_bins(self, msg: MarkerArray) -> None:
+        poses = bin_poses_from_markers(msg.markers, self.cell)
+        with self._bins_lock:
+            self._measured_bins.update(poses)
+
+    def _wait_for_bins(self) -> dict | None:
+        """Both bins as perception measured them, or None (nominal) after the wait."""
+        if not self.config.bins_from_perception:
+            return None
+        deadline = time.monotonic() + self.config.bins_wait_s
+        self.get_logger().info(f"waiting up to {self.config.bins_wait_s:.0f} s for "
+                               "perception/bins")
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            with self._bins_lock:
+                if set(self._measured_bins) >= set(self.cell.bins):
+                    return dict(self._measured_bins)
+            self._stop.wait(0.1)
+        self.get_logger().warning("no bin poses from perception: planning with the nominal "
+                                  "ones from the cell description")
+        return None
 
     def _on_joint_request(self, msg: JointTrajectory) -> None:
         key = request_id(msg.header.stamp.sec, msg.header.stamp.nanosec)
@@ -157,7 +184,8 @@ class PlannerNode(Node):
                 grid_points_per_bin=config.library_grid_points, clearance_m=0.03,
                 rrt_star_budget_s=config.rrt_star_budget_s, simplify_budget_s=0.5,
                 resolution_rad=0.01, padding_m=config.collision_padding_m))
-        planner = MotionPlanner(self.cell, settings)
+        bins = self._wait_for_bins()
+        planner = MotionPlanner(self.cell, settings, bins)
         library = planner.prepare_library(config.cache_dir or default_cache_dir(),
                                           log=self.get_logger().info)
         report = library.report
@@ -167,7 +195,11 @@ class PlannerNode(Node):
         values = {"cache_key": report.key, "source": report.source,
                   "rrt_star_runs": report.rrt_star_runs, "motions": report.motions,
                   "time_s": f"{report.time_s:.3f}", "path": report.path,
-                  "joint_names": ",".join(self.arm.joint_names)}
+                  "joint_names": ",".join(self.arm.joint_names),
+                  "bins_source": "perception" if bins else "description"}
+        for name, pose in planner.scene.bin_poses.items():
+            values[f"bin/{name}"] = (f"x={pose.center_xy_m[0]:.4f} y={pose.center_xy_m[1]:.4f} "
+                                     f"yaw_deg={math.degrees(pose.yaw_rad):.2f}")
         for name, q in library.configurations.items():
             values[f"configuration/{name}"] = ",".join(f"{v:.9f}" for v in q)
         self._library_pub.publish(DiagnosticStatus(

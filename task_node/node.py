@@ -203,10 +203,13 @@ class TaskNode(Node):
         return self._named
 
     def wait_ready(self) -> dict:
-        self._wait(lambda: self._library is not None and self._joint is not None, 300.0,
-                   "the planner's motion library and joint states")
-        self._wait(lambda: self._detect_pub.get_subscription_count() > 0
-                   and self._suction.service_is_ready(), 60.0, "perception and the gripper")
+        self._wait(lambda: self._joint is not None and self._detect_pub.get_subscription_count()
+                   > 0 and self._suction.service_is_ready(), 60.0,
+                   "joint states, perception and the gripper")
+        # Both bins seen once: the planner builds its motion library where they really are.
+        for bin_name in self.cell.bins:
+            self.request_detection(self.now_s(), bin_name)
+        self._wait(lambda: self._library is not None, 600.0, "the planner's motion library")
         self._named = {k.split("/", 1)[1]: np.array([float(x) for x in v.split(",")])
                        for k, v in self._library.items() if k.startswith("configuration/")}
         return self._named
@@ -304,9 +307,9 @@ class TaskNode(Node):
             return False
 
     # --- CellIo: perception -----------------------------------------------------------------
-    def request_detection(self, not_before_s: float) -> str:
+    def request_detection(self, not_before_s: float, bin_name: str = "source") -> str:
         header = Header()
-        header.stamp, header.frame_id = seconds_to_time(not_before_s), "source"
+        header.stamp, header.frame_id = seconds_to_time(not_before_s), bin_name
         self._detect_pub.publish(header)
         return f"{header.stamp.sec}.{header.stamp.nanosec:09d}"
 

@@ -300,3 +300,25 @@ def test_request_pairer_pairs_by_id_in_any_order_and_expires():
     assert pairer.expire(1.0) == []
     assert pairer.expire(1.5) == [("3.000000000", "start state")]
     assert pairer.add_start("3.000000000", "s3", 1.6) is None
+
+
+def test_bin_poses_read_back_from_perceptions_markers(cell):
+    """What perception publishes on perception/bins is what the planner plans with."""
+    from perception_node.bin_detection import BinEstimate
+    from perception_node.node import _bin_marker
+    from planner_node.bin_markers import bin_poses_from_markers
+
+    measured = {"source": BinPose((0.4412, -0.3598), 0.91, (0.452, 0.318, 0.16)),
+                "target": BinPose((0.4288, 0.3711), 2.20, (0.431, 0.327, 0.16))}
+    markers = [_bin_marker(name, BinEstimate(name, pose, 500, 0.001), cell.bins[name], index,
+                           None, "world") for index, (name, pose) in enumerate(measured.items())]
+    for marker in markers:
+        marker.header.stamp = type(marker.header.stamp)()
+    parsed = bin_poses_from_markers(markers, cell)
+    assert set(parsed) == {"source", "target"}
+    for name, pose in measured.items():
+        np.testing.assert_allclose(parsed[name].center_xy_m, pose.center_xy_m, atol=6e-4)
+        assert abs(parsed[name].yaw_rad - pose.yaw_rad) < np.radians(0.06)
+        np.testing.assert_allclose(parsed[name].inner_size_m, pose.inner_size_m, atol=6e-4)
+    markers[0].text = "elsewhere rim_points=1"
+    assert set(bin_poses_from_markers(markers, cell)) == {"target"}

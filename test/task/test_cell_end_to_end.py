@@ -24,12 +24,13 @@ SEED, OBJECTS = 3, 5  # a cube, a soap bar, a tea box, a jar and a can (the can 
 def test_small_scene_end_to_end(ros_context, domain_id, tmp_path, robot_description_ok, mode):
     with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
         nodes = {
+            # Bins where the scene put them (randomized); the planner plans where perception
+            # sees them.
             "sim": processes.start_node("sim_bridge_node", parameters={
-                "seed": SEED, "object_count": OBJECTS, "randomize_bins": False,
-                "real_time_factor": 0.0}),
+                "seed": SEED, "object_count": OBJECTS, "real_time_factor": 0.0}),
             "planner": processes.start_node("planner_node", parameters={
                 "library_grid_points": 1, "rrt_star_budget_s": 0.5,
-                "cache_dir": str(tmp_path / "cache")}),
+                "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True}),
             "perception": processes.start_node("perception_node"),
             "task": processes.start_node("task_node", parameters={
                 "mode": mode, "time_limit_s": 200.0}),
