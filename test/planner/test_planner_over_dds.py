@@ -157,6 +157,7 @@ def line_deviation_m(kinematics, states, start_pose, end_pose) -> float:
     return worst
 
 
+@pytest.mark.timeout(1200)  # ~200 s alone on 2 cores; more when the machine is busy
 def test_200_random_requests_are_safe_and_executed(cell_factory, cell, tmp_path):
     rng = np.random.default_rng(2026)
     kinematics = ArmKinematics(cell.arm)

@@ -20,6 +20,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 SEED, OBJECTS = 3, 5  # a cube, a soap bar, a tea box, a jar and a can (the can lies down)
 
 
+@pytest.mark.timeout(900)
 @pytest.mark.parametrize("mode", ["async", "sequential"])
 def test_small_scene_end_to_end(ros_context, domain_id, tmp_path, robot_description_ok, mode):
     with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
