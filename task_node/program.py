@@ -58,6 +58,7 @@ class TaskSettings:
     sense_after_fraction: float = 0.35  # of the transfer, before the source view is clear
     max_attempts_per_object: int = 3
     empty_detections_to_stop: int = 2
+    max_detection_errors: int = 3  # perception errors in a row before the task gives up
     time_limit_s: float = 900.0  # scene time limit [s of sim time]
     plan_timeout_s: float = 10.0
     detect_timeout_s: float = 10.0
@@ -150,7 +151,7 @@ class BinTransferProgram:
             raise TaskFailed(f"cannot reach above the source bin: {to_source.reason}")
         self._execute(to_source, "to source", first)
         detection_key = self._sense(io.now_s())
-        empty_in_a_row = 0
+        empty_in_a_row = errors_in_a_row = 0
         attempts_by_object: dict[str, int] = {}
         index = 0
         planned_descend = None  # (plan key, pick, object) planned ahead in async mode
@@ -174,7 +175,16 @@ class BinTransferProgram:
                     self.picks.pop()
                     index -= 1
                     continue
-                empty_in_a_row = 0
+                if detection.result == "error":  # a bad frame: look again, a few times
+                    errors_in_a_row += 1
+                    if errors_in_a_row > settings.max_detection_errors:
+                        raise TaskFailed(f"perception failed {errors_in_a_row} times in a row: "
+                                         f"{detection.reason}")
+                    detection_key = self._sense(io.now_s())
+                    self.picks.pop()
+                    index -= 1
+                    continue
+                empty_in_a_row = errors_in_a_row = 0
                 choice = self._choose(detection, attempts_by_object)
                 if choice is None:
                     self.picks.pop()
