@@ -49,6 +49,9 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ARRIVAL_TOLERANCE_RAD = 0.01
 REST_VELOCITY_RAD_S = 0.02  # below the driver's 0.05 rad/s start tolerance
+SUCTION_DEADLINE_S = 5.0  # sim time for the gripper service to answer
+SETTLED_RAD = 0.006  # within the driver's 0.01 rad start tolerance, with room
+SETTLE_WAIT_S = 0.5
 
 PARAMETERS = (
     ParameterSpec("cell_description", "", "path of the cell description YAML; '' = default"),
@@ -206,6 +209,8 @@ class TaskNode(Node):
         self._wait(lambda: self._joint is not None and self._detect_pub.get_subscription_count()
                    > 0 and self._suction.service_is_ready(), 60.0,
                    "joint states, perception and the gripper")
+        # The first call over a fresh service connection is slow: make it before it matters.
+        self.set_suction(False, timeout_s=30.0)
         # Both bins seen once: the planner builds its motion library where they really are.
         for bin_name in self.cell.bins:
             self.request_detection(self.now_s(), bin_name)
@@ -263,6 +268,16 @@ class TaskNode(Node):
 
     # --- CellIo: motion ---------------------------------------------------------------------
     def start(self, plan: Plan) -> None:
+        """Send ``plan`` to start on receipt, once the arm has settled onto its first point
+        (a loaded arm can lag its last setpoint by about the driver's start tolerance)."""
+        first = np.array(plan.msg.points[0].positions)
+
+        def settled():
+            return float(np.max(np.abs(self._joint[1] - first))) < SETTLED_RAD
+        try:
+            self._wait(settled, SETTLE_WAIT_S, "the arm to settle on the next start")
+        except TaskFailed:
+            pass  # the driver decides: it rejects a start beyond its tolerance
         plan.msg.header.stamp = seconds_to_time(0.0)  # start on receipt
         plan.sent_s = self.now_s()
         self._trajectory_pub.publish(plan.msg)
@@ -290,11 +305,11 @@ class TaskNode(Node):
         return self.wait_arrival(plan, contact)
 
     # --- CellIo: suction --------------------------------------------------------------------
-    def set_suction(self, on: bool) -> None:
+    def set_suction(self, on: bool, timeout_s: float = SUCTION_DEADLINE_S) -> None:
         request = SetBool.Request()
         request.data = on
         future = self._suction.call_async(request)
-        self._wait(future.done, 2.0, f"the suction service ({'on' if on else 'off'})")
+        self._wait(future.done, timeout_s, f"the suction service ({'on' if on else 'off'})")
 
     def vacuum(self) -> bool:
         return self._vacuum
