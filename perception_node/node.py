@@ -249,7 +249,7 @@ class PerceptionNode(Node):
         if level == DiagnosticStatus.ERROR:
             self.get_logger().warning(f"request {key}: {message}")
         values = {"request_id": key, "result": result, "reason": message,
-                  "image_stamp_s": "" if image_stamp_s is None else f"{image_stamp_s:.6f}",
+                  "image_stamp_s": "" if image_stamp_s is None else f"{image_stamp_s:.9f}",
                   **(extra or {})}
         self._status_pub.publish(DiagnosticStatus(
             level=level, name="perception_node/detect", message=message, hardware_id=key,

@@ -34,7 +34,8 @@ def test_detection_on_the_simulated_cell(perception_factory, cell):
         assert float(status["image_stamp_s"]) >= float(key)
         probe.wait_for(lambda: perception.picks and perception.bins, 10.0, "picks and bins")
         picks = perception.picks[-1]
-        assert time_to_seconds(picks.header.stamp) == pytest.approx(float(status["image_stamp_s"]))
+        assert time_to_seconds(picks.header.stamp) == pytest.approx(
+            float(status["image_stamp_s"]), abs=1e-9)
         best = pose_msg_to_matrix(picks.poses[0])
         cup = cell.arm.end_effector.cup_radius_m
         truth = ground_truth(probe, cell)
