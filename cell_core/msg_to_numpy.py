@@ -14,6 +14,11 @@ def time_to_seconds(stamp) -> float:
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
 
 
+def stamp_key(stamp) -> str:
+    """A stamp as the exact text the cell's request ids use: ``"<sec>.<nanosec, 9 digits>"``."""
+    return f"{stamp.sec}.{stamp.nanosec:09d}"
+
+
 def trajectory_command_from_msg(msg) -> TrajectoryCommand:
     """trajectory_msgs/JointTrajectory to an unchecked command (sizes kept as received)."""
     return TrajectoryCommand(

@@ -31,6 +31,7 @@ from cell_core.msg_to_numpy import (
     camera_matrix_from_info,
     depth_image_to_metres,
     image_to_array,
+    stamp_key,
     time_to_seconds,
 )
 from cell_core.node_main import run_node
@@ -127,7 +128,7 @@ class PerceptionNode(Node):
 
     def _on_request(self, msg: Header) -> None:
         camera = self._camera_for(msg.frame_id)
-        key = f"{msg.stamp.sec}.{msg.stamp.nanosec:09d}"
+        key = stamp_key(msg.stamp)
         if camera is None:
             self._publish_status(key, msg, "error", f"frame_id {msg.frame_id!r} names no camera "
                                  f"or bin; one of {', '.join(self.cell.cameras)} or "

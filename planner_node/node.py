@@ -24,7 +24,7 @@ from visualization_msgs.msg import MarkerArray
 
 from cell_core.description import load_cell_description
 from cell_core.errors import MessageConversionError
-from cell_core.msg_to_numpy import joint_state_positions, pose_msg_to_matrix
+from cell_core.msg_to_numpy import joint_state_positions, pose_msg_to_matrix, stamp_key
 from cell_core.node_main import run_node
 from cell_core.numpy_to_msg import joint_trajectory_msg, key_values
 from cell_core.parameters import read_parameters
@@ -44,7 +44,6 @@ from planner_node.requests import (
     RequestError,
     RequestPairer,
     parse_options,
-    request_id,
 )
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -116,7 +115,7 @@ class PlannerNode(Node):
         return None
 
     def _on_joint_request(self, msg: JointTrajectory) -> None:
-        key = request_id(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        key = stamp_key(msg.header.stamp)
         if not msg.points:
             self._publish_failure(key, "joint", "the request has no points (start, ..., goal)")
             return
@@ -124,14 +123,14 @@ class PlannerNode(Node):
                             list(msg.points[0].positions), list(msg.points[-1].positions)))
 
     def _on_cartesian_waypoints(self, msg: PoseArray) -> None:
-        key = request_id(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        key = stamp_key(msg.header.stamp)
         with self._pairer_lock:
             pair = self._pairer.add_waypoints(key, msg, time.monotonic())
         if pair is not None:
             self._queue_cartesian(key, *pair)
 
     def _on_cartesian_start(self, msg: JointState) -> None:
-        key = request_id(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        key = stamp_key(msg.header.stamp)
         with self._pairer_lock:
             pair = self._pairer.add_start(key, msg, time.monotonic())
         if pair is not None:

@@ -29,10 +29,6 @@ class RequestOptions:
     budget_s: float | None = None  # online planning time budget; None: the node's default
 
 
-def request_id(sec: int, nanosec: int) -> str:
-    return f"{sec}.{nanosec:09d}"
-
-
 def parse_options(text: str) -> RequestOptions:
     """``"held=envelope;start=planned;budget_s=0.5"`` to options; '' gives the defaults."""
     values: dict[str, str] = {}

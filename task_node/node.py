@@ -32,7 +32,12 @@ from visualization_msgs.msg import MarkerArray
 from cell_core.description import load_cell_description
 from cell_core.errors import CellError
 from cell_core.kinematics import ArmKinematics
-from cell_core.msg_to_numpy import joint_state_positions, pose_msg_to_matrix, time_to_seconds
+from cell_core.msg_to_numpy import (
+    joint_state_positions,
+    pose_msg_to_matrix,
+    stamp_key,
+    time_to_seconds,
+)
 from cell_core.node_main import run_node
 from cell_core.numpy_to_msg import (
     joint_trajectory_msg,
@@ -150,7 +155,7 @@ class TaskNode(Node):
         self._notify(lambda: setattr(self, "_library", values))
 
     def _on_plan(self, msg):
-        key = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
+        key = stamp_key(msg.header.stamp)
         self._notify(lambda: self._plans.setdefault(key, {}).update(msg=msg))
 
     def _on_plan_status(self, msg):
@@ -232,7 +237,7 @@ class TaskNode(Node):
                                    [np.zeros(self.arm.dof)] * 2)
         msg.header.stamp, msg.header.frame_id = self._stamp(), options
         self._joint_request_pub.publish(msg)
-        return f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
+        return stamp_key(msg.header.stamp)
 
     def plan_cartesian(self, start, poses, options: str) -> str:
         stamp = self._stamp()
@@ -245,7 +250,7 @@ class TaskNode(Node):
         state.position = [float(v) for v in start]
         self._waypoints_pub.publish(waypoints)
         self._start_pub.publish(state)
-        return f"{stamp.sec}.{stamp.nanosec:09d}"
+        return stamp_key(stamp)
 
     def wait_plan(self, key: str, timeout_s: float) -> Plan:
         def answered():
@@ -326,7 +331,7 @@ class TaskNode(Node):
         header = Header()
         header.stamp, header.frame_id = seconds_to_time(not_before_s), bin_name
         self._detect_pub.publish(header)
-        return f"{header.stamp.sec}.{header.stamp.nanosec:09d}"
+        return stamp_key(header.stamp)
 
     def wait_detection(self, key: str, timeout_s: float) -> Detection:
         status = self._wait(lambda: self._detections.get(key), timeout_s, f"detection {key}")

@@ -15,6 +15,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
+from cell_core.msg_to_numpy import stamp_key
 from cell_core.numpy_to_msg import seconds_to_time
 from cell_launcher.processes import NodeProcesses
 
@@ -60,7 +61,7 @@ class PerceptionProbe:
         header = Header()
         header.stamp, header.frame_id = seconds_to_time(stamp_s), frame_id
         self.request_pub.publish(header)
-        return f"{header.stamp.sec}.{header.stamp.nanosec:09d}"
+        return stamp_key(header.stamp)
 
     def status(self, key: str, timeout_s: float = 30.0) -> dict:
         self.probe.wait_for(lambda: key in self.statuses, timeout_s, f"status of {key}")

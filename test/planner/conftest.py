@@ -13,6 +13,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from cell_core.msg_to_numpy import stamp_key
 from cell_launcher.processes import NodeProcesses
 
 REQUESTS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -41,9 +42,7 @@ class PlannerProbe:
         node.create_subscription(DiagnosticStatus, "planner/status", self._on_status, REQUESTS)
         node.create_subscription(DiagnosticStatus, "planner/library", self._on_library, LATCHED)
 
-    @staticmethod
-    def key(stamp) -> str:
-        return f"{stamp.sec}.{stamp.nanosec:09d}"
+    key = staticmethod(stamp_key)
 
     def _entry(self, key):
         return self.answers.setdefault(key, {})
