@@ -50,12 +50,13 @@ def interpolate_poses(start_world: np.ndarray, end_world: np.ndarray, step_m: fl
 def straight_line_path(scene: PlanningScene, start_rad: np.ndarray, waypoints_world,
                        step_m: float = 0.005, step_rad: float = 0.02,
                        max_joint_step_rad: float = 0.1,
-                       held_contact_m: float = 0.0) -> CartesianPath:
+                       held_contact_m: float = 0.0,
+                       padding_m: float | None = None) -> CartesianPath:
     """Joint path along straight tool lines from FK(start) through each waypoint.
 
     A held object rests on something when it is picked: within ``held_contact_m`` of the start
     its contacts are allowed (MoveIt's touch links for an attached object), beyond it they are
-    collisions like any other."""
+    collisions like any other. ``padding_m`` is the clearance kept (default: the scene's)."""
     kinematics = scene.kinematics
     q = np.asarray(start_rad, dtype=float)
     pose = kinematics.tool_pose_world(q)
@@ -79,7 +80,7 @@ def straight_line_path(scene: PlanningScene, start_rad: np.ndarray, waypoints_wo
             else:
                 jump = float(np.max(np.abs(q_next - q)))
                 moved_m = float(np.linalg.norm(step_pose[:3, 3] - pose[:3, 3]))
-                collisions = [c for c in scene.collisions(q_next)
+                collisions = [c for c in scene.collisions(q_next, padding_m)
                               if moved_m > held_contact_m or not c.body_a.startswith("held")]
                 if jump > max_joint_step_rad:
                     reason = (f"waypoint {index}: a {np.degrees(jump):.1f} deg joint jump "

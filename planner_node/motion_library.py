@@ -26,7 +26,7 @@ from cell_core.robot_model import arm_with_tool_urdf
 from planner_node.inverse_kinematics import IkFailure, solve
 from planner_node.ompl_adapter import NoPathFound, plan_joint_path
 from planner_node.planning_scene import AttachedBody, PlanningScene
-from planner_node.time_parameterization import TimedTrajectory, densify, time_optimal
+from planner_node.time_parameterization import TimedTrajectory
 
 LIBRARY_VERSION = 1
 YAW_CANDIDATES_DEG = tuple(range(-180, 180, 15))
@@ -223,12 +223,13 @@ def _load(path: str) -> tuple[dict, list[StoredMotion]]:
 
 
 def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: str,
-                  velocity_limits, acceleration_limits, check_trajectory,
+                  velocity_limits, acceleration_limits, timed,
                   log=print) -> MotionLibrary:
     """Load the library for this scene from the cache, or plan it and store it.
 
-    ``check_trajectory(trajectory, attached)`` is the planner's final check (limits and
-    collisions along the executed spline); it raises when a trajectory is not safe to return.
+    ``timed(waypoints, attached)`` is the planner's time parameterization with its final check
+    (limits and collisions along the executed spline); it raises when a path cannot be made a
+    trajectory that is safe to return.
     """
     started = time.perf_counter()
     envelope = AttachedBody.envelope_of(scene.cell.objects.values())
@@ -267,10 +268,8 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
             if joint_path is None:
                 raise LibraryError(f"RRT* found no motion {start} -> {goal} in "
                                    f"{7 * settings.rrt_star_budget_s:.1f} s")
-            forward = _timed_checked(joint_path.waypoints_rad, velocity_limits,
-                                     acceleration_limits, attached, check_trajectory)
-            backward = _timed_checked(joint_path.waypoints_rad[::-1], velocity_limits,
-                                      acceleration_limits, attached, check_trajectory)
+            forward = timed(joint_path.waypoints_rad, attached)
+            backward = timed(joint_path.waypoints_rad[::-1], attached)
             motions.append(StoredMotion(start, goal, forward, joint_path.length_rad,
                                         with_envelope))
             motions.append(StoredMotion(goal, start, backward, joint_path.length_rad,
@@ -285,20 +284,3 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
     report = LibraryReport(key, "planned", runs, len(motions), time.perf_counter() - started,
                            path)
     return MotionLibrary(configurations, motions, report)
-
-
-def _timed_checked(waypoints, velocity_limits, acceleration_limits, attached,
-                   check_trajectory) -> TimedTrajectory:
-    """Time the path; where the executed spline strays into a collision, follow the straight
-    segments more closely (denser waypoints) and time it again."""
-    last_error = None
-    for step_rad in (0.1, 0.03, 0.01):
-        trajectory = time_optimal(densify(waypoints, step_rad), velocity_limits,
-                                  acceleration_limits)
-        try:
-            check_trajectory(trajectory, attached)
-        except CellError as error:
-            last_error = error
-            continue
-        return trajectory
-    raise LibraryError(f"a precomputed motion fails its final check: {last_error}")

@@ -108,7 +108,7 @@ class MotionPlanner:
     def prepare_library(self, cache_dir: str, log=print) -> MotionLibrary:
         self.library = build_library(
             self.scene, self.settings.library, cache_dir, self.velocity_limits,
-            self.acceleration_limits, self._check_trajectory, log)
+            self.acceleration_limits, self._timed, log)
         return self.library
 
     # --- requests -----------------------------------------------------------------------------
@@ -236,11 +236,12 @@ class MotionPlanner:
                                       with_accelerations)
             try:
                 self._check_trajectory(trajectory, attached, padding_m)
-            except PlanningFailed as error:
+            except (PlanningFailed, TimingFailed) as error:
                 last_error = error
                 continue
             return trajectory
-        raise PlanningFailed(f"the timed path fails its final check: {last_error.reason}")
+        raise PlanningFailed("the timed path fails its final check: "
+                             f"{getattr(last_error, 'reason', last_error)}")
 
     def _timed_segments(self, positions: np.ndarray, waypoint_indices) -> TimedTrajectory:
         """Each straight tool line timed on its own, at rest at its waypoint (a corner between
@@ -304,18 +305,13 @@ class MotionPlanner:
         previous = self.scene.attached
         self.scene.attach(None)
         try:
-            padding = self.settings.cartesian_padding_m
             self._check_configuration(start, "the start configuration", 0.0)
             self.scene.attach(attached)
-            original_padding = self.scene.padding_m
-            self.scene.padding_m = padding
-            try:
-                line = straight_line_path(
-                    self.scene, start, list(request.waypoints_world),
-                    self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
-                    self.settings.cartesian_max_joint_step_rad, self.settings.held_contact_m)
-            finally:
-                self.scene.padding_m = original_padding
+            line = straight_line_path(
+                self.scene, start, list(request.waypoints_world),
+                self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
+                self.settings.cartesian_max_joint_step_rad, self.settings.held_contact_m,
+                self.settings.cartesian_padding_m)
             if line.fraction < 1.0:
                 raise PlanningFailed(
                     f"Cartesian path achieved {100 * line.fraction:.1f} % of the line: "

@@ -24,7 +24,7 @@ from cell_core.cell_bodies import create_bin, create_table, link_index_by_name, 
 from cell_core.description import BinPose, CellDescription, ObjectModel
 from cell_core.kinematics import ArmKinematics
 from cell_core.poses import xyz_quat_from_matrix
-from cell_core.robot_model import tool_link_names
+from cell_core.robot_model import joint_position_limits, tool_link_names
 
 BASE_LINK = -1
 NEVER_SAMPLES = 3000  # random configurations for the "never in collision" test
@@ -90,7 +90,8 @@ class PlanningScene:
         bodies = load_arm(self.client, self.arm)
         self._arm_id = bodies.body_id
         self._joint_indices = bodies.joint_indices
-        self.lower_rad, self.upper_rad = self._joint_limits()
+        limits = np.array(joint_position_limits(self.arm))
+        self.lower_rad, self.upper_rad = limits[:, 0], limits[:, 1]
         self._link_names = {BASE_LINK: self.arm.base_link}
         for index in range(self.client.getNumJoints(self._arm_id)):
             self._link_names[index] = self.client.getJointInfo(self._arm_id, index)[12].decode()
@@ -112,14 +113,6 @@ class PlanningScene:
         self.client.disconnect()
 
     # --- configuration -----------------------------------------------------------------------
-    def _joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        lower, upper = [], []
-        for index in self._joint_indices:
-            info = self.client.getJointInfo(self._arm_id, index)
-            lower.append(info[8])
-            upper.append(info[9])
-        return np.array(lower), np.array(upper)
-
     def within_limits(self, positions_rad: np.ndarray) -> bool:
         q = np.asarray(positions_rad)
         return bool(np.all(q >= self.lower_rad) and np.all(q <= self.upper_rad))
