@@ -20,9 +20,3 @@ class PerceptionConfig:
     cell_description: str
     request_timeout_s: float
     publish_annotated: bool
-
-    @classmethod
-    def defaults(cls, **overrides) -> PerceptionConfig:
-        values = {spec.name: spec.default for spec in PARAMETERS}
-        values.update(overrides)
-        return cls(**values)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from cell_core.camera_geometry import project
@@ -121,8 +122,6 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
 def _bin_footprint(camera_matrix, camera_pose, estimate: BinEstimate, rim_z_m: float,
                    shape) -> np.ndarray:
     """(H, W) bool: pixels inside the image of the bin's rim rectangle."""
-    import cv2
-
     length, width, _ = estimate.pose.inner_size_m
     corners = np.array([[sx * length / 2, sy * width / 2, rim_z_m]
                         for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])

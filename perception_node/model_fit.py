@@ -20,7 +20,7 @@ import numpy as np
 import open3d
 
 from cell_core.description import ObjectModel
-from perception_node.segmentation import Face
+from perception_node.segmentation import Face, plane_basis
 
 
 @dataclass(frozen=True)
@@ -114,13 +114,6 @@ class ObjectFit:
     def confident(self) -> bool:
         """Good enough to pick: well confirmed, nothing seen through it, not ambiguous."""
         return self.support >= 0.7 and self.violation <= 0.05 and not self.ambiguous
-
-
-def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(normal, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(normal, e1)
 
 
 def face_rectangle(face: Face) -> FaceRectangle:

@@ -6,6 +6,7 @@ transforms) and 3D geometry share one index. Invalid depth is NaN and stays NaN.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from cell_core.camera_geometry import back_project
@@ -15,8 +16,6 @@ from cell_core.poses import transform_points
 def filtered_depth_m(depth_m: np.ndarray, kernel_px: int = 5) -> np.ndarray:
     """Depth [m] median filtered (drops speckle and isolated dropouts); NaN and 0 are invalid
     in, 0 is invalid out."""
-    import cv2
-
     clean = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).astype(np.float32)
     return cv2.medianBlur(clean, kernel_px).astype(np.float64)
 

@@ -92,13 +92,18 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.nda
     return normal, centroid, rms, keep
 
 
-def curvature_per_m(points: np.ndarray, normal: np.ndarray, centroid: np.ndarray) -> float:
-    """Largest principal curvature [1/m] of a quadric height field fitted over the plane: ~0
-    for a flat face, 1/r for a cylinder's side of radius r."""
+def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit axes spanning the plane of unit ``normal`` (right-handed with it)."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(normal, helper)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
+    return e1, np.cross(normal, e1)
+
+
+def curvature_per_m(points: np.ndarray, normal: np.ndarray, centroid: np.ndarray) -> float:
+    """Largest principal curvature [1/m] of a quadric height field fitted over the plane: ~0
+    for a flat face, 1/r for a cylinder's side of radius r."""
+    e1, e2 = plane_basis(normal)
     relative = points - centroid
     x, y, h = relative @ e1, relative @ e2, relative @ normal
     design = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)

@@ -49,9 +49,3 @@ class PlannerConfig:
     bins_from_perception: bool
     bins_wait_s: float
     pairing_timeout_s: float
-
-    @classmethod
-    def defaults(cls, **overrides) -> PlannerConfig:
-        values = {spec.name: spec.default for spec in PARAMETERS}
-        values.update(overrides)
-        return cls(**values)

@@ -74,6 +74,7 @@ class Plan:
     duration_s: float = 0.0
     ideal_duration_s: float = 0.0
     final_q: np.ndarray | None = None
+    sent_s: float = 0.0  # sim time it was sent to the driver
 
 
 @dataclass
