@@ -20,7 +20,6 @@ import functools
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 
@@ -82,9 +81,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args(argv)
 
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "test", "planner"))
-    from test_planner_over_dds import IndependentChecker
-
+    from benchmarks.trajectory_audit import IndependentChecker, first_violation
     from cell_core.description import load_cell_description
     from cell_core.robot_model import joint_position_limits
     from planner_node.motion_library import LibrarySettings
@@ -114,19 +111,10 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
 
     def audit(checker, trajectory, label):
-        spline = trajectory.spline()
-        times = np.arange(0.0, trajectory.duration_s, 0.004).tolist() + [trajectory.duration_s]
-        positions = spline(times)
-        if (np.any(positions < limits[:, 0] - 1e-9) or np.any(positions > limits[:, 1] + 1e-9)
-                or np.any(np.abs(spline.derivative(1)(times)) > velocity * (1 + 1e-6))
-                or np.any(np.abs(spline.derivative(2)(times)) > acceleration * (1 + 1e-6))):
-            violations.append(f"{label}: a limit")
-            return
-        for q in positions:
-            hit = checker.collision(q)
-            if hit:
-                violations.append(f"{label}: {hit}")
-                return
+        problem = first_violation(trajectory.spline(), trajectory.duration_s, limits[:, 0],
+                                  limits[:, 1], velocity, acceleration, checker)
+        if problem:
+            violations.append(f"{label}: {problem}")
 
     for seed in [int(s) for s in args.seeds.split(",")]:
         bin_poses = sample_scene(cell, seed, 0, randomize_bins=True).bins

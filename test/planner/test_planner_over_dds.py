@@ -6,13 +6,11 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-import pybullet
 import pytest
 from geometry_msgs.msg import PoseArray
-from pybullet_utils.bullet_client import BulletClient
 from sensor_msgs.msg import JointState
 
-from cell_core.cell_bodies import create_bin, create_table, link_index_by_name, load_arm
+from benchmarks.trajectory_audit import IndependentChecker, first_violation
 from cell_core.hermite import hermite_spline
 from cell_core.kinematics import ArmKinematics
 from cell_core.msg_to_numpy import time_to_seconds
@@ -20,50 +18,7 @@ from cell_core.numpy_to_msg import joint_trajectory_msg, matrix_to_pose_msg, sec
 from cell_core.robot_model import joint_position_limits
 
 REQUEST_COUNT = 200
-CHECK_PERIOD_S = 0.004  # <= 1 cm of tool travel and <= 0.01 rad per joint at the limits
 ARRIVAL_TOLERANCE_RAD = 0.01
-
-
-class IndependentChecker:
-    """The simulator's geometry in a client of the test's own, checked at zero distance: not
-    the planner's padding, allowed-collision matrix or code path."""
-
-    def __init__(self, cell):
-        self.cell = cell
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
-        bodies = load_arm(self.client, cell.arm)
-        self.arm, self.joints = bodies.body_id, bodies.joint_indices
-        self.obstacles = [create_table(self.client, cell.table)] + [
-            create_bin(self.client, b.nominal, b.wall_thickness_m, b.floor_thickness_m)
-            for b in cell.bins.values()]
-        self.table = self.obstacles[0]
-        count = self.client.getNumJoints(self.arm)
-        parents = {i: self.client.getJointInfo(self.arm, i)[16] for i in range(count)}
-        flange = link_index_by_name(self.client, self.arm)[cell.arm.flange_link]
-        rigid = {flange} | {i for i in range(count) if i > flange}  # link 7 and the tool
-        self.set(cell.arm.home_positions_rad)
-        self.pairs = [(a, b) for a, b in itertools.combinations(range(-1, count), 2)
-                      if parents.get(b) != a and parents.get(a) != b
-                      and not (a in rigid and b in rigid)
-                      and not self.client.getClosestPoints(self.arm, self.arm, 0.0, a, b)]
-
-    def set(self, q):
-        for index, value in zip(self.joints, q, strict=True):
-            self.client.resetJointState(self.arm, index, float(value))
-
-    def collision(self, q) -> str | None:
-        self.set(q)
-        for body in self.obstacles:
-            for point in self.client.getClosestPoints(self.arm, body, 0.0):
-                if body == self.table and point[3] == -1:
-                    continue  # the base stands on the table
-                if point[8] < 0.0:
-                    return f"link {point[3]} penetrates body {body} by {-point[8]:.4f} m"
-        for a, b in self.pairs:
-            for point in self.client.getClosestPoints(self.arm, self.arm, 0.0, a, b):
-                if point[8] < 0.0:
-                    return f"links {a} and {b} penetrate by {-point[8]:.4f} m"
-        return None
 
 
 def check_trajectory(msg, cell, checker, lower, upper) -> np.ndarray:
@@ -75,16 +30,10 @@ def check_trajectory(msg, cell, checker, lower, upper) -> np.ndarray:
     qd = np.array([p.velocities for p in msg.points])
     qdd = np.array([p.accelerations for p in msg.points])
     spline = hermite_spline(times, q, qd, qdd)
-    samples = np.arange(0.0, times[-1], CHECK_PERIOD_S).tolist() + [times[-1]]
-    positions = spline(samples)
-    assert np.all(positions >= lower - 1e-9) and np.all(positions <= upper + 1e-9)
-    assert np.all(np.abs(spline.derivative(1)(samples))
-                  <= np.array(arm.velocity_limits_rad_s) * (1 + 1e-6))
-    assert np.all(np.abs(spline.derivative(2)(samples))
-                  <= np.array(arm.acceleration_limits_rad_s2) * (1 + 1e-6))
-    for t, sample in zip(samples, positions, strict=True):
-        hit = checker.collision(sample)
-        assert hit is None, f"collision at t={t:.3f} s: {hit}"
+    problem = first_violation(spline, times[-1], lower, upper,
+                              np.array(arm.velocity_limits_rad_s),
+                              np.array(arm.acceleration_limits_rad_s2), checker)
+    assert problem is None, problem
     return q[-1]
 
 
