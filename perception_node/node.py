@@ -2,11 +2,11 @@
 
 Thin rclpy wrapper around ``detect_bin_contents``. It subscribes to each camera's color, aligned
 depth and camera_info (never to the simulator's ground truth), keeps the latest color/depth pair
-per camera (paired by stamp), and answers a request on ``perception/detect`` with the first
-frame stamped at or after the request: picks, object poses and sizes, the bin's pose, a status
-and an annotated image, all stamped with the image time. Detection runs on one worker thread;
-callbacks only convert and queue. A request no fresh frame answers within its timeout gets a
-failure status. Interfaces: docs/interfaces.md.
+per camera (paired by exact stamp, a few unpaired halves queued), and answers a request on
+``perception/detect`` with the first frame stamped at or after the request: picks, object poses
+and sizes, the bin's pose, a status and an annotated image, all stamped with the image time.
+Detection runs on one worker thread; callbacks only convert and queue. A request no fresh
+frame answers within its timeout gets a failure status. Interfaces: docs/interfaces.md.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from perception_node.detector import Detection, detect_bin_contents
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+PAIRING_QUEUE = 4  # unpaired color or depth images kept per camera
 
 
 @dataclass
@@ -72,7 +73,7 @@ class PerceptionNode(Node):
         self.cell = load_cell_description(self.config.cell_description or None)
         self._lock = threading.Lock()
         self._frames: dict[str, Frame] = {}  # camera -> latest complete pair
-        self._partial: dict[str, Frame] = {}
+        self._partial: dict[str, dict[float, Frame]] = {}  # camera -> stamp -> half a pair
         self._info: dict[str, tuple] = {}  # camera -> (K, width, height)
         self._pending: list[Request] = []
         self._work: queue.Queue = queue.Queue()
@@ -116,14 +117,17 @@ class PerceptionNode(Node):
             self.get_logger().warning(f"{camera} {kind}: {error}", throttle_duration_sec=5)
             return
         with self._lock:
-            partial = self._partial.get(camera)
-            if partial is None or partial.stamp_s != stamp_s:
-                partial = Frame(stamp_s)
-                self._partial[camera] = partial
+            # An exact-stamp synchronizer with a short queue: under load the color of the next
+            # frame may come before the depth of this one.
+            waiting = self._partial.setdefault(camera, {})
+            partial = waiting.setdefault(stamp_s, Frame(stamp_s))
             setattr(partial, "rgb" if kind == "rgb" else "depth_m", array)
             if partial.complete:
                 self._frames[camera] = partial
-                del self._partial[camera]
+                for stamp in [t for t in waiting if t <= stamp_s]:
+                    del waiting[stamp]  # this pair, and older halves that will never pair
+            while len(waiting) > PAIRING_QUEUE:
+                del waiting[min(waiting)]
         self._dispatch()
 
     def _on_request(self, msg: Header) -> None:
