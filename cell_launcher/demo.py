@@ -3,9 +3,9 @@
 Starts sim_bridge_node, planner_node, perception_node and task_node as separate processes with
 their parameter files (as ``ros2 launch`` would), shows live progress (objects transferred of
 the total, picks per hour so far, the current phase), and stops every process cleanly at the
-end, on Ctrl-C, or when a node dies. Writes ``DIR/report.json`` and prints its summary; the
-counts of what reached the target bin come from the simulator's ground truth (evaluation only:
-the task node never reads it).
+end, on Ctrl-C, or when a node dies. Writes ``DIR/report.json`` and ``DIR/timeline.png`` and
+prints the summary; the counts of what reached the target bin come from the simulator's ground
+truth (evaluation only: the task node never reads it).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import threading
 import time
 
 from cell_launcher.processes import REPO_ROOT, NodeProcesses
+from cell_launcher.timeline import write_timeline
 
 NODES = ("sim_bridge_node", "planner_node", "perception_node", "task_node")
 
@@ -58,6 +59,8 @@ def summarize(report: dict, summary: dict, args, wall_s: float) -> dict:
         "real_time_factor": sim_s / wall_s if wall_s > 0 else None,
         "stop_reason": report.get("stop_reason", ""),
         "picks": picks,
+        "motion": motion, "sensing": report.get("sensing", []),
+        "planning": report.get("planning", []),
     }
 
 
@@ -125,8 +128,20 @@ def main(argv=None) -> int:
                                      lambda m: keep("report", json.loads(m.data)), latched)
             node.create_subscription(DiagnosticStatus, "task/status", lambda m: keep(
                 "status", {v.key: v.value for v in m.values}), 10)
-            node.create_subscription(DiagnosticStatus, "sim/scene_summary", lambda m: keep(
-                "summary", {v.key: v.value for v in m.values}), 10)
+            events: list = []  # (sim s, object, from, to): ground truth, for the report only
+            last_location: dict = {}
+
+            def on_summary(msg):
+                values = {v.key: v.value for v in msg.values}
+                keep("summary", values)
+                for key, value in values.items():
+                    if key.startswith("object_") and last_location.get(key) != value:
+                        if key in last_location:
+                            model, before = last_location[key].split(" ", 1)
+                            events.append((float(values["sim_time_s"]), f"{key} {model}",
+                                           before, value.split(" ", 1)[1]))
+                        last_location[key] = value
+            node.create_subscription(DiagnosticStatus, "sim/scene_summary", on_summary, 10)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(node)
             started = time.monotonic()
@@ -173,8 +188,10 @@ def main(argv=None) -> int:
                         got.get("summary", {}).get("sim_time_s", 0.0)) < end_s:
                     executor.spin_once(timeout_sec=0.1)
                 result = summarize(got["report"], got.get("summary", {}), args, wall_s)
+                result["object_events"] = events
                 with open(os.path.join(out, "report.json"), "w", encoding="utf-8") as stream:
                     json.dump(result, stream, indent=2, default=float)
+                write_timeline(result, os.path.join(out, "timeline.png"))
                 _print_summary(console, result, out)
             node.destroy_node()
             codes = processes.stop_all()

@@ -75,6 +75,8 @@ class Plan:
     ideal_duration_s: float = 0.0
     final_q: np.ndarray | None = None
     sent_s: float = 0.0  # sim time it was sent to the driver
+    requested_s: float = 0.0  # sim time the request went to the planner
+    answered_s: float = 0.0  # sim time its answer arrived
 
 
 @dataclass
@@ -83,6 +85,8 @@ class Detection:
     reason: str
     picks: list
     objects: list
+    requested_s: float = 0.0  # sim time of the request (the frame must be newer)
+    answered_s: float = 0.0  # sim time the answer arrived
 
 
 class TaskNode(Node):
@@ -161,7 +165,8 @@ class TaskNode(Node):
 
     def _on_plan_status(self, msg):
         values = {v.key: v.value for v in msg.values}
-        self._notify(lambda: self._plans.setdefault(msg.hardware_id, {}).update(status=values))
+        self._notify(lambda: self._plans.setdefault(msg.hardware_id, {}).update(
+            status=values, answered_s=self.now_s()))
 
     def _on_picks(self, msg):
         stamp = round(time_to_seconds(msg.header.stamp), 6)
@@ -174,6 +179,7 @@ class TaskNode(Node):
 
     def _on_detection_status(self, msg):
         values = {v.key: v.value for v in msg.values}
+        values["answered_s"] = self.now_s()
         self._notify(lambda: self._detections.update({msg.hardware_id: values}))
 
     # --- CellIo: time, state ----------------------------------------------------------------
@@ -237,8 +243,10 @@ class TaskNode(Node):
         msg = joint_trajectory_msg(self.arm.joint_names, [0.0, 1.0], [start, goal],
                                    [np.zeros(self.arm.dof)] * 2)
         msg.header.stamp, msg.header.frame_id = self._stamp(), options
+        key = stamp_key(msg.header.stamp)
+        self._notify(lambda: self._plans.setdefault(key, {}).update(requested_s=self.now_s()))
         self._joint_request_pub.publish(msg)
-        return stamp_key(msg.header.stamp)
+        return key
 
     def plan_cartesian(self, start, poses, options: str) -> str:
         stamp = self._stamp()
@@ -249,9 +257,11 @@ class TaskNode(Node):
         state.header.stamp, state.header.frame_id = stamp, options
         state.name = list(self.arm.joint_names)
         state.position = [float(v) for v in start]
+        key = stamp_key(stamp)
+        self._notify(lambda: self._plans.setdefault(key, {}).update(requested_s=self.now_s()))
         self._waypoints_pub.publish(waypoints)
         self._start_pub.publish(state)
-        return stamp_key(stamp)
+        return key
 
     def wait_plan(self, key: str, timeout_s: float) -> Plan:
         def answered():
@@ -265,12 +275,14 @@ class TaskNode(Node):
         with self._condition:
             entry = self._plans.pop(key)
         status = entry["status"]
+        times = {"requested_s": entry.get("requested_s", 0.0),
+                 "answered_s": entry.get("answered_s", 0.0)}
         if status["result"] != "ok":
-            return Plan(True, status.get("reason", "failed"))
+            return Plan(True, status.get("reason", "failed"), **times)
         msg = entry["msg"]
         final = np.array(msg.points[-1].positions)
         return Plan(False, "", msg, time_to_seconds(msg.points[-1].time_from_start),
-                    float(status.get("ideal_duration_s", 0.0)), final)
+                    float(status.get("ideal_duration_s", 0.0)), final, **times)
 
     # --- CellIo: motion ---------------------------------------------------------------------
     def start(self, plan: Plan) -> None:
@@ -335,22 +347,39 @@ class TaskNode(Node):
         return stamp_key(header.stamp)
 
     def wait_detection(self, key: str, timeout_s: float) -> Detection:
-        status = self._wait(lambda: self._detections.get(key), timeout_s, f"detection {key}")
+        """Perception's answer to ``key``. What it answered, and every stored result of a frame
+        no newer than this one, is dropped: the store holds only what is still to be read."""
+        try:
+            status = self._wait(lambda: self._detections.get(key), timeout_s,
+                                f"detection {key}")
+        except TaskFailed as error:  # no answer by the deadline: a failed look, not a crash
+            return Detection("error", str(error), [], [], float(key), 0.0)
+        finally:
+            with self._condition:
+                self._detections.pop(key, None)
+        times = {"requested_s": float(key), "answered_s": status["answered_s"]}
         if status["result"] == "error":
-            return Detection("error", status.get("reason", ""), [], [])
+            return Detection("error", status.get("reason", ""), [], [], **times)
         stamp = round(float(status["image_stamp_s"]), 6)
-        self._wait(lambda: stamp in self._latest_picks and (
-            stamp in self._latest_objects or status["objects"] == "0"), 5.0,
-            "the detection's picks and objects")
-        picks = [pose_msg_to_matrix(p) for p in self._latest_picks[stamp].poses]
+        try:
+            self._wait(lambda: stamp in self._latest_picks and (
+                stamp in self._latest_objects or status["objects"] == "0"), 5.0,
+                "the detection's picks and objects")
+            picks_msg, objects_msg = self._latest_picks[stamp], self._latest_objects.get(stamp)
+        finally:
+            with self._condition:
+                for store in (self._latest_picks, self._latest_objects):
+                    for old in [s for s in store if s <= stamp]:
+                        del store[old]
+        picks = [pose_msg_to_matrix(p) for p in picks_msg.poses]
         objects = []
-        for marker in getattr(self._latest_objects.get(stamp), "markers", []):
+        for marker in getattr(objects_msg, "markers", []):
             if marker.ns == "picks":
                 continue
             objects.append(SeenObject(marker.ns, pose_msg_to_matrix(marker.pose),
                                       np.array([marker.scale.x, marker.scale.y, marker.scale.z]),
                                       marker.type == marker.CYLINDER))
-        return Detection(status["result"], status.get("reason", ""), picks, objects)
+        return Detection(status["result"], status.get("reason", ""), picks, objects, **times)
 
     # --- reporting --------------------------------------------------------------------------
     def report_phase(self, phase: str, program) -> None:

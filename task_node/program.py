@@ -112,6 +112,8 @@ class BinTransferProgram:
         started = self.io.now_s()
         result = self.io.wait_plan(key, self.settings.plan_timeout_s)
         ended = self.io.now_s()
+        if result.answered_s > 0.0:
+            self.planning_intervals.append((result.requested_s, result.answered_s))
         if record is not None and ended - started > 1e-3 and not self.io.arm_moving():
             record.waits.append((f"planning {what}", started, ended))
         return result
@@ -131,7 +133,7 @@ class BinTransferProgram:
         started = self.io.now_s()
         detection = self.io.wait_detection(key, self.settings.detect_timeout_s)
         ended = self.io.now_s()
-        self.sensing_intervals.append((started, ended))
+        self.sensing_intervals.append((detection.requested_s, detection.answered_s or ended))
         if record is not None and ended - started > 1e-3 and not self.io.arm_moving():
             record.waits.append(("sensing", started, ended))
         return detection
@@ -308,15 +310,13 @@ class BinTransferProgram:
         started = io.now_s()
         io.start(back)
         detection = io.wait_detection(detection_key, self.settings.detect_timeout_s)
-        self.sensing_intervals.append((started, io.now_s()))
+        self.sensing_intervals.append((detection.requested_s, detection.answered_s or io.now_s()))
         ahead = None
         if detection.result == "ok":
             choice = self._choose(detection, attempts_by_object)
             if choice is not None:
                 pick, seen = choice
-                plan_started = io.now_s()
                 ahead = (self._request_descend(above_source, pick), pick, seen)
-                self.planning_intervals.append((plan_started, io.now_s()))
             else:
                 ahead = "nothing"
         else:
