@@ -17,11 +17,12 @@ from matplotlib.patches import Patch  # noqa: E402
 
 PHASE_COLORS = {
     "starting": "#bbbbbb", "sense": "#4c72b0", "plan_descend": "#8172b2", "descend": "#55a868",
-    "grasp": "#c44e52", "lift": "#64b5cd", "transfer": "#dd8452", "release": "#937860",
-    "return": "#da8bc3", "retreat": "#8c8c8c",
+    "grasp": "#c44e52", "lift": "#64b5cd", "transfer": "#dd8452", "place": "#ccb974",
+    "release": "#937860", "raise": "#8da0cb", "return": "#da8bc3", "retreat": "#8c8c8c",
 }
 MOTION_COLORS = {"descend": "#55a868", "lift": "#64b5cd", "transfer": "#dd8452",
-                 "return": "#da8bc3", "retreat": "#8c8c8c", "to source": "#bbbbbb"}
+                 "place": "#ccb974", "raise": "#8da0cb", "return": "#da8bc3",
+                 "retreat": "#8c8c8c", "to source": "#bbbbbb"}
 WAIT_COLOR = "#222222"
 RESULT_MARK = {"transferred": "", "no_seal": " no seal", "dropped": " dropped",
                "plan_failed": " plan failed"}
@@ -61,7 +62,7 @@ def write_timeline(result: dict, path: str) -> None:
     axes.set_title(summary, fontsize=9)
     axes.legend(handles=[Patch(color=c, label=p) for p, c in PHASE_COLORS.items()]
                 + [Patch(color=WAIT_COLOR, label="arm waiting")],
-                loc="upper center", bbox_to_anchor=(0.5, -0.9 / height), ncol=11, fontsize=7,
+                loc="upper center", bbox_to_anchor=(0.5, -0.9 / height), ncol=13, fontsize=7,
                 frameon=False)
     figure.tight_layout()
     figure.savefig(path, dpi=110)

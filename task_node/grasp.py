@@ -35,6 +35,14 @@ def keep_yaw(pick_pose_world: np.ndarray, current_tool_world: np.ndarray) -> np.
     return pose
 
 
+def turned_about_z(pose_world: np.ndarray, angle_rad: float) -> np.ndarray:
+    """The pose turned by ``angle_rad`` about its own z axis."""
+    c, s_ = np.cos(angle_rad), np.sin(angle_rad)
+    turned = pose_world.copy()
+    turned[:3, :2] = pose_world[:3, :2] @ np.array([[c, -s_], [s_, c]])
+    return turned
+
+
 def along_tool_z(pose_world: np.ndarray, distance_m: float) -> np.ndarray:
     """The pose moved ``distance_m`` along its own z (negative: back out of the face)."""
     moved = pose_world.copy()

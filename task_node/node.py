@@ -87,6 +87,7 @@ class Detection:
     objects: list
     requested_s: float = 0.0  # sim time of the request (the frame must be newer)
     answered_s: float = 0.0  # sim time the answer arrived
+    rejected: str = ""  # perception's reasons for the objects it would not pick
 
 
 class TaskNode(Node):
@@ -96,7 +97,11 @@ class TaskNode(Node):
         self.cell = load_cell_description(values["cell_description"] or None)
         self.arm = self.cell.arm
         self.kinematics = ArmKinematics(self.arm)
-        self.settings = TaskSettings(mode=values["mode"], time_limit_s=values["time_limit_s"])
+        target = self.cell.bins["target"]
+        self.settings = TaskSettings(
+            mode=values["mode"], time_limit_s=values["time_limit_s"],
+            target_rim_z_m=target.floor_thickness_m + target.nominal.inner_size_m[2],
+            largest_extent_m=max(m.max_extent_m for m in self.cell.objects.values()))
         self.fatal_error = None
         self._condition = threading.Condition()
         self._joint = None  # (stamp_s, positions, velocities)
@@ -379,7 +384,8 @@ class TaskNode(Node):
             objects.append(SeenObject(marker.ns, pose_msg_to_matrix(marker.pose),
                                       np.array([marker.scale.x, marker.scale.y, marker.scale.z]),
                                       marker.type == marker.CYLINDER))
-        return Detection(status["result"], status.get("reason", ""), picks, objects, **times)
+        return Detection(status["result"], status.get("reason", ""), picks, objects,
+                         rejected=status.get("rejected", ""), **times)
 
     # --- reporting --------------------------------------------------------------------------
     def report_phase(self, phase: str, program) -> None:

@@ -24,9 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cell_core.errors import CellError
-from task_node.grasp import along_tool_z, held_box_in_tool, keep_yaw, object_at
+from task_node.grasp import along_tool_z, held_box_in_tool, keep_yaw, object_at, turned_about_z
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
+YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 
 
 class Phase(enum.Enum):
@@ -37,7 +38,9 @@ class Phase(enum.Enum):
     GRASP = "grasp"
     LIFT = "lift"
     TRANSFER = "transfer"
+    PLACE = "place"
     RELEASE = "release"
+    RAISE = "raise"
     RETURN = "return"
     RETREAT = "retreat"
     DONE = "done"
@@ -62,6 +65,9 @@ class TaskSettings:
     time_limit_s: float = 900.0  # scene time limit [s of sim time]
     plan_timeout_s: float = 10.0
     detect_timeout_s: float = 10.0
+    target_rim_z_m: float = 0.17  # world height of the target bin's rim [m]
+    place_clearance_m: float = 0.03  # held object's bottom above the rim at release [m]
+    largest_extent_m: float = 0.25  # how far a held object no one measured may hang [m]
 
 
 @dataclass
@@ -88,6 +94,7 @@ class BinTransferProgram:
         self.motion_intervals: list[tuple[float, float, str]] = []
         self.sensing_intervals: list[tuple[float, float]] = []
         self.planning_intervals: list[tuple[float, float]] = []
+        self._placed_area: dict[str, float] = {}  # footprint placed under each target slot
 
     # --- small helpers -----------------------------------------------------------------------
     def _enter(self, phase: Phase, record: PickRecord | None = None) -> None:
@@ -142,7 +149,7 @@ class BinTransferProgram:
     def run(self) -> str:
         io, settings = self.io, self.settings
         named = io.wait_ready()
-        above_source, above_target = named["above_source"], named["above_target"]
+        above_source = named["above_source"]
         start_s = io.now_s()
         first = PickRecord(0, started_s=start_s)
         self._enter(Phase.STARTING, first)
@@ -190,8 +197,9 @@ class BinTransferProgram:
                 choice = self._choose(detection, attempts_by_object)
                 if choice is None:
                     self.picks.pop()
-                    self.stop_reason = ("nothing pickable left: "
-                                        f"{detection.reason or detection.result}")
+                    self.stop_reason = (
+                        f"nothing pickable left: {detection.reason or detection.result} "
+                        f"(not picked: {detection.rejected or 'none'})")
                     break
                 pick, seen = choice
                 self._enter(Phase.PLAN_DESCEND, record)
@@ -202,6 +210,14 @@ class BinTransferProgram:
                 self._enter(Phase.PLAN_DESCEND, record)
             record.object_name = seen.name if seen else "unknown"
             descend = self._wait_plan(descend_key, record, "descend")
+            for turn_deg in (() if not descend.failed else YAW_RETRIES_DEG):
+                # The cup is round: the same pick turned about its axis may be reachable
+                # where a wrist joint limit stopped the first (a joint 7 near its end).
+                pick = self._pick_poses(pick["pose"], turn_deg)
+                descend = self._wait_plan(self._request_descend(above_source, pick), record,
+                                          "descend")
+                if not descend.failed:
+                    break
             if descend.failed:
                 record.result = "plan_failed"
                 attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
@@ -216,10 +232,12 @@ class BinTransferProgram:
             lift_key = io.plan_cartesian(descend.final_q,
                                          [pick["pre"], io.tool_pose(above_source)],
                                          f"held={held};start=planned")
+            slot = self._place_slot(named)
+            place_height_m = (held_box_in_tool(seen, pick_tool)[2] if seen
+                              else settings.largest_extent_m)
             if settings.mode == "async":
-                transfer_key = io.plan_joint(above_source, above_target,
-                                             "held=envelope;start=planned")
-                return_key = io.plan_joint(above_target, above_source, "start=planned")
+                transfer_key, place_key, return_key = self._request_place(
+                    above_source, slot, named, held, place_height_m)
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
             at_contact = self._execute(descend, "descend", record, contact=True)
@@ -251,8 +269,8 @@ class BinTransferProgram:
                 raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
             self._execute(lift, "lift", record)
             if settings.mode != "async":
-                transfer_key = io.plan_joint(above_source, above_target,
-                                             "held=envelope;start=planned")
+                transfer_key, place_key, return_key = self._request_place(
+                    above_source, slot, named, held, place_height_m)
             transfer = self._wait_plan(transfer_key, record, "transfer")
             if transfer.failed:
                 raise TaskFailed(f"no transfer motion: {transfer.reason}")
@@ -263,6 +281,12 @@ class BinTransferProgram:
                 detection_key = self._pending_detection
             else:
                 self._execute(transfer, "transfer", record)
+            place = self._wait_plan(place_key, record, "place")
+            if not place.failed:  # lower to just above the rim: a short drop stays in the bin
+                raise_key = io.plan_cartesian(place.final_q, [io.tool_pose(named[slot])],
+                                              "start=planned")
+                self._enter(Phase.PLACE, record)
+                self._execute(place, "place", record)
             self._enter(Phase.RELEASE, record)
             still_held = io.vacuum()
             io.set_suction(False)
@@ -270,11 +294,17 @@ class BinTransferProgram:
             if still_held:
                 record.result = "transferred"
                 self.transferred += 1
+                self._placed_area[slot] = self._placed_area.get(slot, 0.0) + (
+                    float(np.prod(seen.size_m[:2])) if seen else 0.01)
             else:
                 record.result = "dropped"
                 self.failed_attempts += 1
-            if settings.mode != "async":
-                return_key = io.plan_joint(above_target, above_source, "start=planned")
+            if not place.failed:
+                rise = self._wait_plan(raise_key, record, "raise")
+                if rise.failed:
+                    raise TaskFailed(f"cannot rise out of the target bin: {rise.reason}")
+                self._enter(Phase.RAISE, record)
+                self._execute(rise, "raise", record)
             back = self._wait_plan(return_key, record, "return")
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")
@@ -326,6 +356,24 @@ class BinTransferProgram:
         record.ideal_s += back.ideal_duration_s
         return ahead
 
+    # --- placing ----------------------------------------------------------------------------
+    def _place_slot(self, named) -> str:
+        """The target configuration (centre or a quadrant) with the least footprint under it."""
+        slots = sorted(n for n in named if n.startswith("above_target"))
+        return min(slots, key=lambda n: self._placed_area.get(n, 0.0))
+
+    def _request_place(self, above_source, slot, named, held, height_m):
+        """Transfer to ``slot``, the lowering there, and the return from it (planner keys)."""
+        io = self.io
+        over_slot = io.tool_pose(named[slot])
+        low = over_slot.copy()
+        low[2, 3] = min(over_slot[2, 3], self.settings.target_rim_z_m
+                        + self.settings.place_clearance_m + height_m)
+        transfer_key = io.plan_joint(above_source, named[slot], "held=envelope;start=planned")
+        place_key = io.plan_cartesian(named[slot], [low], f"held={held};start=planned")
+        return_key = io.plan_joint(named[slot], above_source, "start=planned")
+        return transfer_key, place_key, return_key
+
     # --- choices ----------------------------------------------------------------------------
     def _choose(self, detection, attempts_by_object):
         """Perception's best pick that has not failed too often, with the object it is on."""
@@ -337,9 +385,9 @@ class BinTransferProgram:
             return self._pick_poses(pick_pose), seen
         return None
 
-    def _pick_poses(self, pick_pose_world):
+    def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0):
         current = self.io.tool_pose(self.io.named()["above_source"])
-        contact = keep_yaw(pick_pose_world, current)
+        contact = turned_about_z(keep_yaw(pick_pose_world, current), np.radians(turn_deg))
         return {"pose": pick_pose_world,
                 "contact": along_tool_z(contact, self.settings.press_m),
                 "pre": along_tool_z(contact, -self.settings.approach_m)}
