@@ -65,3 +65,29 @@ def describe(specs: tuple[ParameterSpec, ...]) -> str:
     rows = ["| parameter | default | allowed | meaning |", "|---|---|---|---|"]
     rows += [f"| `{s.name}` | `{s.default!r}` | {s.allowed()} | {s.description} |" for s in specs]
     return "\n".join(rows)
+
+
+def accept_updates(node, specs: tuple[ParameterSpec, ...], dynamic: tuple[str, ...], on_update):
+    """Let ``ros2 param set`` change the parameters named in ``dynamic`` while the node runs
+    (each checked against its spec, ``on_update(name, value)`` called once it is accepted);
+    every other parameter is refused with a reason: it is read at start only."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    by_name = {spec.name: spec for spec in specs}
+
+    def callback(parameters):
+        checked = []
+        for parameter in parameters:
+            if parameter.name not in dynamic:
+                return SetParametersResult(successful=False, reason=(
+                    f"{parameter.name} is read at start only (runtime: {', '.join(dynamic)})"))
+            try:
+                checked.append((parameter.name,
+                                by_name[parameter.name].check(node.get_name(), parameter.value)))
+            except ParameterError as error:
+                return SetParametersResult(successful=False, reason=str(error))
+        for name, value in checked:
+            on_update(name, value)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(callback)

@@ -28,8 +28,10 @@ def params_file(node: str) -> str:
     return os.path.join(REPO_ROOT, "config", f"{node}.yaml")
 
 
-def summarize(report: dict, summary: dict, args, wall_s: float) -> dict:
-    """report.json: the task node's record plus ground truth."""
+def summarize(report: dict, summary: dict, args, wall_s: float, sim_s: float | None = None
+              ) -> dict:
+    """report.json: the task node's record plus ground truth. The real-time factor is
+    ``sim_s`` (default: the simulator's clock) over ``wall_s``."""
     picks = report.get("picks", [])
     motion = report.get("motion", [])
     first_motion_s = min((m[0] for m in motion), default=0.0)
@@ -42,7 +44,7 @@ def summarize(report: dict, summary: dict, args, wall_s: float) -> dict:
     moving_s = _union_length([(a, b) for a, b, _ in motion], first_motion_s, last_release_s)
     cycles = [p["ended_s"] - p["started_s"] for p in picks if p.get("result") == "transferred"]
     ideal = [p["ideal_s"] for p in picks if p.get("result") == "transferred"]
-    sim_s = float(summary.get("sim_time_s", 0.0))
+    sim_s = float(summary.get("sim_time_s", 0.0)) if sim_s is None else sim_s
     success = transferred / attempts if attempts else 0.0
     per_hour = 3600.0 * transferred / run_s if transferred else 0.0
     return {

@@ -2,7 +2,8 @@
 sim_bridge_node:
   ros__parameters:
     cell_description: ""         # path of the cell YAML; "" = config/cells/bin_transfer.yaml
-    seed: 0                      # scene seed [1]; /sim/reset moves to seed + 1
+    seed: 0                      # scene seed [1]; /sim/reset moves to seed + 1, or to the
+                                 # seed set at runtime (ros2 param set /sim_bridge_node seed N)
     object_count: -1             # objects dropped [1]; -1 = the description's default mix
     randomize_bins: true         # draw bin poses/sizes within the description's ranges
     real_time_factor: 1.0        # sim s per wall s [1]; 0 = as fast as possible

@@ -4,3 +4,4 @@ task_node:
     cell_description: ""         # path of the cell YAML; "" = config/cells/bin_transfer.yaml
     mode: "async"                # async: sense and plan while the arm moves; sequential: baseline
     time_limit_s: 900.0          # scene time limit [s of sim time]
+    autostart: true              # start a run at once; false: wait for the task/start service

@@ -35,9 +35,9 @@ def pick_on_face(fit: ObjectFit, camera_position_world: np.ndarray, focal_px: fl
                    / np.linalg.norm(camera_position_world - face.centroid_world))
     needed_px = (cup_radius_m + margin_m) / (metres_per_px / max(cos_tilt, 0.3))
     rows, cols = np.nonzero(distance_px >= needed_px)
-    if len(rows) == 0:
-        return None
     centre = fit.rectangle.centre_world
+    if len(rows) == 0:
+        return _on_narrow_face(fit, cup_radius_m)
     points = np.zeros((len(rows), 3))
     index = {tuple(p): k for k, p in enumerate(face.pixels.tolist())}
     known = np.array([index.get((r, c), -1) for r, c in zip(rows, cols, strict=True)])
@@ -49,12 +49,31 @@ def pick_on_face(fit: ObjectFit, camera_position_world: np.ndarray, focal_px: fl
     on_plane = points - np.outer((points - centre) @ n, n)
     best = int(np.argmin(np.linalg.norm(on_plane - centre, axis=1)))
     position = on_plane[best]
+    clearance = float(distance_px[rows[best], cols[best]] * metres_per_px)
+    return Pick(fit, _tool_on_face(fit, position), clearance,
+                float(np.linalg.norm(position - centre)))
+
+
+def _tool_on_face(fit: ObjectFit, position_world: np.ndarray) -> np.ndarray:
     tool = np.eye(4)
-    z_axis = -n
+    z_axis = -fit.face.normal_world
     x_axis = fit.rectangle.long_axis_world
     tool[:3, 0] = x_axis
     tool[:3, 1] = np.cross(z_axis, x_axis)
     tool[:3, 2] = z_axis
-    tool[:3, 3] = position
-    clearance = float(distance_px[rows[best], cols[best]] * metres_per_px)
-    return Pick(fit, tool, clearance, float(np.linalg.norm(position - centre)))
+    tool[:3, 3] = position_world
+    return tool
+
+
+def _on_narrow_face(fit: ObjectFit, cup_radius_m: float, spare_m: float = 0.002) -> Pick | None:
+    """A face only a little wider than the cup (a soap bar on its side) loses a pixel or two to
+    edges in the image, so no pixel clears the cup plus margin. A confirmed fit knows the
+    face's real size: when the model face and the face seen are both wider than the lip with
+    ``spare_m`` to spare, the seen face's centre is the pick, its clearance half the side."""
+    if not fit.confident:
+        return None
+    face_sides = [v for axis, v in enumerate(fit.model.size_m) if axis != fit.face_axis]
+    narrowest_m = min(min(face_sides), fit.rectangle.short_m)
+    if narrowest_m < 2 * cup_radius_m + spare_m:
+        return None
+    return Pick(fit, _tool_on_face(fit, fit.rectangle.centre_world), narrowest_m / 2, 0.0)

@@ -37,7 +37,7 @@ from cell_core.numpy_to_msg import (
     seconds_to_time,
     xyz_quat_to_pose_msg,
 )
-from cell_core.parameters import read_parameters
+from cell_core.parameters import accept_updates, read_parameters
 from sim_bridge_node.arm_controller import ControllerState
 from sim_bridge_node.bridge import SimBridge
 from sim_bridge_node.config import PARAMETERS, SimBridgeConfig
@@ -58,6 +58,9 @@ class SimBridgeNode(Node):
     def __init__(self):
         super().__init__("sim_bridge_node")
         self.config = SimBridgeConfig(**read_parameters(self, PARAMETERS))
+        self._next_seed: int | None = None  # set with `ros2 param set ... seed N`: next reset
+        accept_updates(self, PARAMETERS, ("seed",),
+                       lambda _, value: setattr(self, "_next_seed", value))
         self.cell = load_cell_description(self.config.cell_description or None)
         self.arm = self.cell.arm
         self.bridge = SimBridge(self.cell, self.config)
@@ -142,7 +145,8 @@ class SimBridgeNode(Node):
 
         def reset():
             try:
-                done.set_result(self.bridge.reset())
+                seed, self._next_seed = self._next_seed, None
+                done.set_result(self.bridge.reset(seed))
                 self._publish_initial_scene()
             except Exception as error:  # noqa: BLE001 - reported to the caller; loop goes on
                 done.set_exception(error)

@@ -11,6 +11,7 @@ from perception, joint states and the vacuum signal, never from ground truth. It
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import threading
@@ -25,7 +26,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Header, String
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
@@ -45,9 +46,9 @@ from cell_core.numpy_to_msg import (
     matrix_to_pose_msg,
     seconds_to_time,
 )
-from cell_core.parameters import ParameterSpec, read_parameters
+from cell_core.parameters import ParameterSpec, accept_updates, read_parameters
 from task_node.grasp import SeenObject
-from task_node.program import BinTransferProgram, TaskFailed, TaskSettings
+from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -63,7 +64,9 @@ PARAMETERS = (
     ParameterSpec("mode", "async", "async (overlap sensing and planning with motion) or "
                   "sequential (sense, plan, move)", choices=("async", "sequential")),
     ParameterSpec("time_limit_s", 900.0, "scene time limit [s of sim time]", 1.0, 1e6),
+    ParameterSpec("autostart", True, "start a run at once; otherwise on task/start"),
 )
+RUNTIME_PARAMETERS = ("mode", "time_limit_s")  # may change between runs (ros2 param set)
 
 
 @dataclass
@@ -137,9 +140,35 @@ class TaskNode(Node):
         self._status_pub = self.create_publisher(DiagnosticStatus, "task/status", RELIABLE)
         self._report_pub = self.create_publisher(String, "task/report", LATCHED)
         self._suction = self.create_client(SetBool, "gripper/set_suction", callback_group=group)
-        self.program = BinTransferProgram(self, self.settings)
-        self._thread = threading.Thread(target=self._run, name="task", daemon=True)
-        self._thread.start()
+        self._runs = 0
+        self._thread: threading.Thread | None = None
+        accept_updates(self, PARAMETERS, RUNTIME_PARAMETERS, self._on_parameter)
+        self.create_service(Trigger, "task/start", self._on_start, callback_group=group)
+        if values["autostart"]:
+            self._start_run()
+
+    def _on_parameter(self, name: str, value) -> None:
+        with self._condition:  # read by the next run
+            self.settings = dataclasses.replace(self.settings, **{name: value})
+
+    def _start_run(self) -> str:
+        with self._condition:
+            if self._thread is not None and self._thread.is_alive():
+                raise TaskFailed(f"run {self._runs} is still going ({self.program.phase.value})")
+            self._runs += 1
+            self.program = BinTransferProgram(self, self.settings)
+            self._thread = threading.Thread(target=self._run, name=f"task_run_{self._runs}",
+                                            daemon=True)
+            self._thread.start()
+            return f"run {self._runs} started in {self.settings.mode} mode"
+
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response):
+        try:
+            response.message = self._start_run()
+            response.success = True
+        except TaskFailed as error:
+            response.success, response.message = False, str(error)
+        return response
 
     # --- callbacks: store and notify ---------------------------------------------------------
     def _notify(self, update) -> None:
@@ -320,7 +349,10 @@ class TaskNode(Node):
                 return resting
             return resting and \
                 float(np.max(np.abs(state[1] - plan.final_q))) < ARRIVAL_TOLERANCE_RAD
-        self._wait(arrived, 1.1 * plan.duration_s + 0.5, "the arm at the trajectory's goal")
+        try:
+            self._wait(arrived, 1.1 * plan.duration_s + 0.5, "the arm at the trajectory's goal")
+        except TaskFailed as error:
+            raise ExecutionFailed(str(error)) from None
         return self.current_q()
 
     def execute(self, plan: Plan, contact: bool = False) -> np.ndarray:
@@ -394,7 +426,8 @@ class TaskNode(Node):
             values=key_values({"phase": phase, "transferred": program.transferred,
                                "attempts": len(program.picks),
                                "failed_attempts": program.failed_attempts,
-                               "mode": self.settings.mode, "sim_time_s": f"{self.now_s():.3f}"})))
+                               "mode": program.settings.mode, "run": self._runs,
+                               "sim_time_s": f"{self.now_s():.3f}"})))
 
     def _run(self) -> None:
         try:
@@ -407,19 +440,21 @@ class TaskNode(Node):
     def _publish_report(self, reason: str) -> None:
         program = self.program
         report = {
-            "stop_reason": reason, "mode": self.settings.mode,
+            "run": self._runs, "stop_reason": reason, "mode": program.settings.mode,
             "transferred": program.transferred, "attempts": len(program.picks),
             "failed_attempts": program.failed_attempts,
             "picks": [vars(p) for p in program.picks],
             "motion": program.motion_intervals, "sensing": program.sensing_intervals,
-            "planning": program.planning_intervals, "end_s": self.now_s(),
+            "planning": program.planning_intervals, "start_s": program.start_s,
+            "end_s": self.now_s(),
         }
         self._report_pub.publish(String(data=json.dumps(report, default=float)))
         self.report_phase("done" if not reason.startswith("failed") else "failed", program)
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
 
 
 def main(args=None) -> int:

@@ -51,16 +51,23 @@ class TaskFailed(CellError):
     pass
 
 
+class ExecutionFailed(TaskFailed):
+    """A trajectory did not reach its goal in time (MoveIt's 1.1 x duration + 0.5 s): the
+    driver refused it, or something stopped the arm."""
+
+
 @dataclass(frozen=True)
 class TaskSettings:
     mode: str = "async"  # async or sequential
     approach_m: float = 0.08  # pre-pick offset along the face normal [m]
-    press_m: float = 0.006  # how far past the face the cup is driven (bellows) [m]
+    press_m: float = 0.004  # how far past the face the cup is driven (bellows) [m]
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     sense_after_fraction: float = 0.35  # of the transfer, before the source view is clear
     max_attempts_per_object: int = 3
     empty_detections_to_stop: int = 2
+    unpickable_detections_to_stop: int = 3  # looks in a row with objects but no pick
+    motion_retries: int = 2  # a lift that did not run is planned again from where the arm is
     max_detection_errors: int = 3  # perception errors in a row before the task gives up
     time_limit_s: float = 900.0  # scene time limit [s of sim time]
     plan_timeout_s: float = 10.0
@@ -91,6 +98,7 @@ class BinTransferProgram:
         self.transferred = 0
         self.failed_attempts = 0
         self.stop_reason = ""
+        self.start_s = 0.0  # sim time the run began
         self.motion_intervals: list[tuple[float, float, str]] = []
         self.sensing_intervals: list[tuple[float, float]] = []
         self.planning_intervals: list[tuple[float, float]] = []
@@ -150,7 +158,7 @@ class BinTransferProgram:
         io, settings = self.io, self.settings
         named = io.wait_ready()
         above_source = named["above_source"]
-        start_s = io.now_s()
+        start_s = self.start_s = io.now_s()
         first = PickRecord(0, started_s=start_s)
         self._enter(Phase.STARTING, first)
         # From where the arm stands (the driver checks it is still there when it runs).
@@ -160,7 +168,7 @@ class BinTransferProgram:
             raise TaskFailed(f"cannot reach above the source bin: {to_source.reason}")
         self._execute(to_source, "to source", first)
         detection_key = self._sense(io.now_s())
-        empty_in_a_row = errors_in_a_row = 0
+        empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
         attempts_by_object: dict[str, int] = {}
         index = 0
         planned_descend = None  # (plan key, pick, object) planned ahead in async mode
@@ -197,10 +205,16 @@ class BinTransferProgram:
                 choice = self._choose(detection, attempts_by_object)
                 if choice is None:
                     self.picks.pop()
+                    unpickable_in_a_row += 1
+                    if unpickable_in_a_row < settings.unpickable_detections_to_stop:
+                        detection_key = self._sense(io.now_s())  # another frame, another fit
+                        index -= 1
+                        continue
                     self.stop_reason = (
                         f"nothing pickable left: {detection.reason or detection.result} "
                         f"(not picked: {detection.rejected or 'none'})")
                     break
+                unpickable_in_a_row = 0
                 pick, seen = choice
                 self._enter(Phase.PLAN_DESCEND, record)
                 descend_key = self._request_descend(above_source, pick)
@@ -265,9 +279,20 @@ class BinTransferProgram:
                 detection_key = self._sense(io.now_s())
                 continue
             self._enter(Phase.LIFT, record)
-            if lift.failed:
-                raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
-            self._execute(lift, "lift", record)
+            for retry in range(settings.motion_retries + 1):
+                if lift.failed:
+                    raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
+                try:
+                    self._execute(lift, "lift", record)
+                    break
+                except ExecutionFailed:
+                    # Pressed on the object, the arm may creep after the lift was planned
+                    # from it: the driver refuses a start that far off. Plan from where it is.
+                    if retry == settings.motion_retries:
+                        raise
+                    lift = self._wait_plan(io.plan_cartesian(
+                        io.current_q(), [pick["pre"], io.tool_pose(above_source)],
+                        "start=current"), record, "lift")
             if settings.mode != "async":
                 transfer_key, place_key, return_key = self._request_place(
                     above_source, slot, named, held, place_height_m)

@@ -159,3 +159,22 @@ def test_nan_depth_is_invalid_not_a_point(cell, bin_pose):
     assert detection.invalid_px > 0
     for pick in detection.picks:
         assert np.all(np.isfinite(pick.tool_pose_world))
+
+
+def test_soap_bar_on_its_side_is_picked_on_its_narrow_face(cell, bin_pose):
+    """A 35 mm face fits the 30 mm cup, though edge pixels leave no pixel with cup + margin."""
+    soap = cell.objects["soap_bar"]
+    z0 = floor_z(cell)
+    centre = in_bin(bin_pose, 0.02, 0.0, z0 + 0.03)
+    objects = [object_box(soap, centre, (np.pi / 2, 0.0, bin_pose.yaw_rad))]
+    rgb, depth = scene(cell, bin_pose, objects, noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    assert [f.model.name for f in detection.objects] == ["soap_bar"], detection.rejected
+    assert len(detection.picks) == 1, detection.rejected
+    pick = detection.picks[0]
+    truth = np.eye(4)
+    truth[:3, :3] = Rotation.from_euler("xyz", (np.pi / 2, 0.0, bin_pose.yaw_rad)).as_matrix()
+    truth[:3, 3] = centre
+    assert pick_on_face(soap, truth, pick.tool_pose_world, cell.arm.end_effector.cup_radius_m)
+    assert abs(pick.tool_pose_world[2, 3] - (z0 + 0.06)) < 0.004  # on the 60 mm high top
