@@ -22,25 +22,15 @@ import threading
 import time
 from types import SimpleNamespace
 
-from cell_launcher.demo import NODES, params_file, summarize
+from cell_launcher.demo import NODES, ObjectEvents, params_file, summarize
 from cell_launcher.processes import REPO_ROOT, NodeProcesses
 from cell_launcher.timeline import write_timeline
 
 SERVICE_DEADLINE_S = 30.0
-FIGURES = (
-    "objects_total",
-    "objects_transferred",
-    "objects_lost",
-    "attempts",
-    "failed_attempts",
-    "picks_per_hour",
-    "success_rate",
-    "mean_picks_per_hour",
-    "idle_fraction",
-    "mean_cycle_s",
-    "ideal_cycle_s",
-    "real_time_factor",
-)
+MEANS = ("picks_per_hour", "success_rate", "mean_picks_per_hour", "idle_fraction",
+         "mean_cycle_s", "ideal_cycle_s", "real_time_factor")  # averaged over runs per mode
+FIGURES = ("objects_total", "objects_transferred", "objects_lost", "attempts",
+           "failed_attempts") + MEANS
 
 
 class BenchError(RuntimeError):
@@ -65,6 +55,7 @@ class CellClient:
         self.lock = threading.Lock()
         self.report: dict | None = None
         self.summary: dict = {}
+        self.events = ObjectEvents()
         latched = QoSProfile(
             depth=1,
             reliability=ReliabilityPolicy.RELIABLE,
@@ -87,6 +78,7 @@ class CellClient:
     def _on_summary(self, msg) -> None:
         with self.lock:
             self.summary = {v.key: v.value for v in msg.values}
+            self.events.update(self.summary)
 
     def spin_until(self, predicate, timeout_s: float, what: str, alive=None):
         deadline = time.monotonic() + timeout_s
@@ -144,8 +136,10 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
         10.0,
         "the scene summary after the run",
     )
-    return summarize(report, dict(cell.summary), SimpleNamespace(seed=seed, mode=mode), wall_s,
-                     sim_s=report["end_s"] - report.get("start_s", report["end_s"]))
+    result = summarize(report, dict(cell.summary), SimpleNamespace(seed=seed, mode=mode), wall_s,
+                       sim_s=report["end_s"] - report.get("start_s", report["end_s"]))
+    result["object_events"] = cell.events.since(report.get("start_s", 0.0))
+    return result
 
 
 def _mean(values):
@@ -164,18 +158,7 @@ def aggregate(runs: list[dict], mode: str) -> dict:
         "transferred_fraction": transferred / total if total else None,
         "objects_lost": sum(r["objects_lost"] for r in chosen),
         "runs_with_lost_objects": sum(1 for r in chosen if r["objects_lost"]),
-        **{
-            f"{key}_mean": _mean([r[key] for r in chosen])
-            for key in (
-                "picks_per_hour",
-                "success_rate",
-                "mean_picks_per_hour",
-                "idle_fraction",
-                "mean_cycle_s",
-                "ideal_cycle_s",
-                "real_time_factor",
-            )
-        },
+        **{f"{key}_mean": _mean([r[key] for r in chosen]) for key in MEANS},
     }
 
 

@@ -60,10 +60,36 @@ def summarize(report: dict, summary: dict, args, wall_s: float, sim_s: float | N
         "ideal_cycle_s": sum(ideal) / len(ideal) if ideal else None,
         "real_time_factor": sim_s / wall_s if wall_s > 0 else None,
         "stop_reason": report.get("stop_reason", ""),
+        "objects_not_transferred": sorted(
+            f"{key} {value}" for key, value in summary.items()
+            if key.startswith("object_") and not value.endswith("in_target_bin")),
         "picks": picks,
         "motion": motion, "sensing": report.get("sensing", []),
         "planning": report.get("planning", []),
     }
+
+
+class ObjectEvents:
+    """Where each object went, from the simulator's scene summaries (ground truth, for the
+    report only): (sim s, object, from, to) whenever an object's location changes."""
+
+    def __init__(self):
+        self.events: list[tuple[float, str, str, str]] = []
+        self._last: dict[str, str] = {}
+
+    def update(self, summary: dict) -> None:
+        if summary.get("seed") != self._last.get("seed"):
+            self._last = {"seed": summary.get("seed")}  # a new scene: new objects
+        for key, value in summary.items():
+            if key.startswith("object_") and self._last.get(key) != value:
+                if key in self._last:
+                    model, before = self._last[key].split(" ", 1)
+                    self.events.append((float(summary["sim_time_s"]), f"{key} {model}",
+                                        before, value.split(" ", 1)[1]))
+                self._last[key] = value
+
+    def since(self, time_s: float) -> list:
+        return [e for e in self.events if e[0] >= time_s]
 
 
 def _union_length(intervals, low: float, high: float) -> float:
@@ -130,19 +156,12 @@ def main(argv=None) -> int:
                                      lambda m: keep("report", json.loads(m.data)), latched)
             node.create_subscription(DiagnosticStatus, "task/status", lambda m: keep(
                 "status", {v.key: v.value for v in m.values}), 10)
-            events: list = []  # (sim s, object, from, to): ground truth, for the report only
-            last_location: dict = {}
+            events = ObjectEvents()
 
             def on_summary(msg):
                 values = {v.key: v.value for v in msg.values}
                 keep("summary", values)
-                for key, value in values.items():
-                    if key.startswith("object_") and last_location.get(key) != value:
-                        if key in last_location:
-                            model, before = last_location[key].split(" ", 1)
-                            events.append((float(values["sim_time_s"]), f"{key} {model}",
-                                           before, value.split(" ", 1)[1]))
-                        last_location[key] = value
+                events.update(values)
             node.create_subscription(DiagnosticStatus, "sim/scene_summary", on_summary, 10)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(node)
@@ -190,7 +209,7 @@ def main(argv=None) -> int:
                         got.get("summary", {}).get("sim_time_s", 0.0)) < end_s:
                     executor.spin_once(timeout_sec=0.1)
                 result = summarize(got["report"], got.get("summary", {}), args, wall_s)
-                result["object_events"] = events
+                result["object_events"] = events.events
                 with open(os.path.join(out, "report.json"), "w", encoding="utf-8") as stream:
                     json.dump(result, stream, indent=2, default=float)
                 write_timeline(result, os.path.join(out, "timeline.png"))

@@ -3,7 +3,8 @@
 It holds the arm with its tool (the simulator's URDF), the table, both bins (from the cell
 description or from the bin poses perception measured) and, optionally, a body attached to the
 tool: the held object, or the worst-case envelope of the catalogue. A configuration is valid
-when it is inside the joint limits and no checked pair of bodies is closer than ``padding_m``.
+when it is inside the joint limits and no checked pair of bodies is closer than ``padding_m``
+(``SELF_PADDING_M`` between the arm's own links, whose meshes are the robot's, not a guess).
 
 Self-collision pairs follow MoveIt's allowed-collision-matrix practice (its setup assistant's
 reasons): links adjacent in the kinematic tree, links touching at the home configuration
@@ -29,6 +30,7 @@ from cell_core.robot_model import joint_position_limits, tool_link_names
 BASE_LINK = -1
 NEVER_SAMPLES = 3000  # random configurations for the "never in collision" test
 NEVER_MARGIN_M = 0.03  # a pair this close in any sample stays checked
+SELF_PADDING_M = 0.002  # clearance kept between the arm's own links [m]
 
 
 @dataclass(frozen=True)
@@ -201,8 +203,8 @@ class PlanningScene:
                     found.append(Collision(held, self._link_names[point[4]], point[8]))
                     if first_only:
                         return found
-        for a, b in self._self_pairs:
-            for point in client.getClosestPoints(arm, arm, padding, a, b):
+        for a, b in self._self_pairs:  # the arm's own links: MoveIt pads these by nothing
+            for point in client.getClosestPoints(arm, arm, min(padding, SELF_PADDING_M), a, b):
                 found.append(Collision(self._link_names[a], self._link_names[b], point[8]))
                 if first_only:
                     return found

@@ -355,6 +355,14 @@ class TaskNode(Node):
             raise ExecutionFailed(str(error)) from None
         return self.current_q()
 
+    def wait_rest(self, timeout_s: float) -> None:
+        """Until the arm is at rest, at most ``timeout_s`` (then the driver's check decides)."""
+        try:
+            self._wait(lambda: float(np.max(np.abs(self._joint[2]))) < REST_VELOCITY_RAD_S,
+                       timeout_s, "the arm at rest")
+        except TaskFailed:
+            pass
+
     def execute(self, plan: Plan, contact: bool = False) -> np.ndarray:
         self.start(plan)
         return self.wait_arrival(plan, contact)

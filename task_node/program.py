@@ -27,6 +27,7 @@ from cell_core.errors import CellError
 from task_node.grasp import along_tool_z, held_box_in_tool, keep_yaw, object_at, turned_about_z
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
+SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 
 
@@ -140,6 +141,25 @@ class BinTransferProgram:
         record.ideal_s += plan.ideal_duration_s
         return final
 
+    def _execute_replanning(self, plan, replan, label: str, record: PickRecord) -> None:
+        """Run ``plan`` (None: plan it now). A move the driver refused, or that did not end
+        in time, is planned again from where the arm rests (``replan()`` returns the planner
+        key) up to ``motion_retries`` times: near contact an arm can creep after a plan was
+        made from its position, and the driver rightly refuses a start that far off."""
+        for attempt in range(self.settings.motion_retries + 1):
+            if plan is None:
+                self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
+                plan = self._wait_plan(replan(), record, label)
+            if plan.failed:
+                raise TaskFailed(f"no {label} motion: {plan.reason}")
+            try:
+                self._execute(plan, label, record)
+                return
+            except ExecutionFailed:
+                if attempt == self.settings.motion_retries:
+                    raise
+                plan = None
+
     def _sense(self, not_before_s: float):
         key = self.io.request_detection(not_before_s)
         return key
@@ -162,11 +182,9 @@ class BinTransferProgram:
         first = PickRecord(0, started_s=start_s)
         self._enter(Phase.STARTING, first)
         # From where the arm stands (the driver checks it is still there when it runs).
-        to_source = self._wait_plan(io.plan_joint(io.current_q(), above_source, "start=planned"),
-                                    None, "start")
-        if to_source.failed:
-            raise TaskFailed(f"cannot reach above the source bin: {to_source.reason}")
-        self._execute(to_source, "to source", first)
+        self._execute_replanning(
+            None, lambda: io.plan_joint(io.current_q(), above_source, "start=current"),
+            "to source", first)
         detection_key = self._sense(io.now_s())
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
         attempts_by_object: dict[str, int] = {}
@@ -279,20 +297,11 @@ class BinTransferProgram:
                 detection_key = self._sense(io.now_s())
                 continue
             self._enter(Phase.LIFT, record)
-            for retry in range(settings.motion_retries + 1):
-                if lift.failed:
-                    raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
-                try:
-                    self._execute(lift, "lift", record)
-                    break
-                except ExecutionFailed:
-                    # Pressed on the object, the arm may creep after the lift was planned
-                    # from it: the driver refuses a start that far off. Plan from where it is.
-                    if retry == settings.motion_retries:
-                        raise
-                    lift = self._wait_plan(io.plan_cartesian(
-                        io.current_q(), [pick["pre"], io.tool_pose(above_source)],
-                        "start=current"), record, "lift")
+            if lift.failed:
+                raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
+            self._execute_replanning(lift, lambda pre=pick["pre"]: io.plan_cartesian(
+                io.current_q(), [pre, io.tool_pose(above_source)], "start=current"),
+                "lift", record)
             if settings.mode != "async":
                 transfer_key, place_key, return_key = self._request_place(
                     above_source, slot, named, held, place_height_m)
@@ -307,11 +316,17 @@ class BinTransferProgram:
             else:
                 self._execute(transfer, "transfer", record)
             place = self._wait_plan(place_key, record, "place")
+            raise_key = None
             if not place.failed:  # lower to just above the rim: a short drop stays in the bin
                 raise_key = io.plan_cartesian(place.final_q, [io.tool_pose(named[slot])],
                                               "start=planned")
                 self._enter(Phase.PLACE, record)
-                self._execute(place, "place", record)
+                # Into contact: the pile in the target bin may stand higher than the rim (the
+                # planner does not know it); where it stops the object, the object is placed,
+                # and the rise is planned from where the arm rests once it has let go.
+                at_place = self._execute(place, "place", record, contact=True)
+                if float(np.max(np.abs(at_place - place.final_q))) > CONTACT_REPLAN_RAD:
+                    raise_key = None
             self._enter(Phase.RELEASE, record)
             still_held = io.vacuum()
             io.set_suction(False)
@@ -325,11 +340,12 @@ class BinTransferProgram:
                 record.result = "dropped"
                 self.failed_attempts += 1
             if not place.failed:
-                rise = self._wait_plan(raise_key, record, "raise")
-                if rise.failed:
-                    raise TaskFailed(f"cannot rise out of the target bin: {rise.reason}")
                 self._enter(Phase.RAISE, record)
-                self._execute(rise, "raise", record)
+                over_slot = io.tool_pose(named[slot])
+                self._execute_replanning(
+                    None if raise_key is None else self._wait_plan(raise_key, record, "raise"),
+                    lambda over=over_slot: io.plan_cartesian(
+                        io.current_q(), [over], "start=current"), "raise", record)
             back = self._wait_plan(return_key, record, "return")
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")

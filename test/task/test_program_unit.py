@@ -1,0 +1,94 @@
+"""The task program's own decisions, without a graph: a fake CellIo records what it is asked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from task_node.grasp import turned_about_z
+from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
+
+
+class FakePlan:
+    def __init__(self, name: str, failed: bool = False):
+        self.name, self.failed, self.reason = name, failed, "no path" if failed else ""
+        self.ideal_duration_s = 1.0
+        self.requested_s = self.answered_s = 0.0
+
+
+class FakeIo:
+    """Executes plans from a script: each plan name maps to 'ok' or 'refused'."""
+
+    def __init__(self, outcomes: dict[str, list[str]]):
+        self.outcomes = outcomes
+        self.executed: list[str] = []
+        self.requests = 0
+        self.rests = 0
+
+    def now_s(self) -> float:
+        return 0.0
+
+    def arm_moving(self) -> bool:
+        return True
+
+    def wait_rest(self, timeout_s: float) -> None:
+        self.rests += 1
+
+    def wait_plan(self, key, timeout_s):
+        return FakePlan(key)
+
+    def execute(self, plan, contact=False):
+        outcome = self.outcomes[plan.name].pop(0)
+        self.executed.append(f"{plan.name}:{outcome}")
+        if outcome == "refused":
+            raise ExecutionFailed("refused")
+        return np.zeros(7)
+
+    def replan(self) -> str:
+        self.requests += 1
+        return f"replan{self.requests}"
+
+
+def program(io) -> BinTransferProgram:
+    return BinTransferProgram(io, TaskSettings(motion_retries=2))
+
+
+def test_a_refused_move_is_planned_again_from_where_the_arm_rests():
+    io = FakeIo({"lift": ["refused"], "replan1": ["refused"], "replan2": ["ok"]})
+    task = program(io)
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    task._execute_replanning(FakePlan("lift"), io.replan, "lift", record)
+    assert io.executed == ["lift:refused", "replan1:refused", "replan2:ok"]
+    assert io.rests == 2  # each replan waits for the arm to rest first
+
+
+def test_retries_are_bounded_and_the_failure_is_raised():
+    io = FakeIo({"lift": ["refused"], "replan1": ["refused"], "replan2": ["refused"]})
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    with pytest.raises(ExecutionFailed):
+        program(io)._execute_replanning(FakePlan("lift"), io.replan, "lift", record)
+    assert len(io.executed) == 3
+
+
+def test_a_plan_that_cannot_be_made_is_a_task_failure():
+    io = FakeIo({})
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    with pytest.raises(TaskFailed, match="no lift motion"):
+        program(io)._execute_replanning(FakePlan("lift", failed=True), io.replan, "lift", record)
+
+
+def test_place_slot_is_the_least_filled_target_configuration():
+    task = program(FakeIo({}))
+    named = {"above_source": 0, "above_target": 0, "above_target_1": 0, "above_target_2": 0}
+    task._placed_area = {"above_target": 0.03, "above_target_1": 0.01}
+    assert task._place_slot(named) == "above_target_2"
+    task._placed_area["above_target_2"] = 0.02
+    assert task._place_slot(named) == "above_target_1"
+
+
+def test_turned_about_z_keeps_the_approach_axis():
+    pose = np.eye(4)
+    pose[:3, :3] = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]])  # tool pointing down
+    turned = turned_about_z(pose, np.pi / 2)
+    assert np.allclose(turned[:3, 2], pose[:3, 2])
+    assert np.allclose(turned[:3, 0], pose[:3, 1])
