@@ -42,6 +42,8 @@ def summarize(report: dict, summary: dict, args, wall_s: float, sim_s: float | N
     transferred = int(summary.get("count_in_target_bin", 0))
     attempts = len(picks)
     moving_s = _union_length([(a, b) for a, b, _ in motion], first_motion_s, last_release_s)
+    waiting_s = _union_length([(a, b) for p in picks for _, a, b in p.get("waits", [])],
+                              first_motion_s, last_release_s)
     cycles = [p["ended_s"] - p["started_s"] for p in picks if p.get("result") == "transferred"]
     ideal = [p["ideal_s"] for p in picks if p.get("result") == "transferred"]
     sim_s = float(summary.get("sim_time_s", 0.0)) if sim_s is None else sim_s
@@ -55,7 +57,10 @@ def summarize(report: dict, summary: dict, args, wall_s: float, sim_s: float | N
         "attempts": attempts, "failed_attempts": report.get("failed_attempts", 0),
         "picks_per_hour": per_hour, "success_rate": success,
         "mean_picks_per_hour": per_hour * success,
-        "idle_fraction": max(0.0, 1.0 - moving_s / run_s) if transferred else 1.0,
+        # The arm standing still waiting for perception or planning (the task records each
+        # such wait); standing still for the suction dwell is part of the ideal cycle.
+        "idle_fraction": waiting_s / run_s if transferred else 1.0,
+        "still_fraction": max(0.0, 1.0 - moving_s / run_s) if transferred else 1.0,
         "mean_cycle_s": sum(cycles) / len(cycles) if cycles else None,
         "ideal_cycle_s": sum(ideal) / len(ideal) if ideal else None,
         "real_time_factor": sim_s / wall_s if wall_s > 0 else None,

@@ -24,7 +24,7 @@ from perception_node.pick_point import Pick, pick_on_face
 from perception_node.point_cloud import filtered_depth_m, world_points
 from perception_node.segmentation import SegmentationSettings, inside_bin, segment_faces
 
-MAX_FACE_TILT_DEG = 35.0  # the suction cup's seal tolerates 15 deg; the arm tilts the rest
+MAX_FACE_TILT_DEG = 50.0  # the cup seals within 15 deg; the arm tilts the rest (planner decides)
 Z_TIE_M = 0.01  # faces within this height count as equally high
 NEIGHBOUR_RADIUS_M = 0.08
 DEFAULT_SEGMENTATION = SegmentationSettings()

@@ -17,8 +17,8 @@ from planner_node.inverse_kinematics import IkFailure, IkSettings, solve
 from planner_node.planning_scene import PlanningScene
 
 # Tight tolerances: the timing spline runs through these points, so IK noise becomes curvature.
-IK_STEP_SETTINGS = IkSettings(position_tolerance_m=1e-6, orientation_tolerance_rad=1e-5,
-                              max_iterations=60, max_step_rad=0.1)
+IK_STEP_SETTINGS = IkSettings(position_tolerance_m=1e-5, orientation_tolerance_rad=1e-4,
+                              max_iterations=100, max_step_rad=0.1)
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,8 @@ It holds the arm with its tool (the simulator's URDF), the table, both bins (fro
 description or from the bin poses perception measured) and, optionally, a body attached to the
 tool: the held object, or the worst-case envelope of the catalogue. A configuration is valid
 when it is inside the joint limits and no checked pair of bodies is closer than ``padding_m``
-(``SELF_PADDING_M`` between the arm's own links, whose meshes are the robot's, not a guess).
+(``SELF_PADDING_M`` between the arm's own links: at joint 6's limit links 5 and 7 come within
+~1 mm without touching, as on the real arm, where the joint limit is what keeps them apart).
 
 Self-collision pairs follow MoveIt's allowed-collision-matrix practice (its setup assistant's
 reasons): links adjacent in the kinematic tree, links touching at the home configuration
@@ -30,7 +31,7 @@ from cell_core.robot_model import joint_position_limits, tool_link_names
 BASE_LINK = -1
 NEVER_SAMPLES = 3000  # random configurations for the "never in collision" test
 NEVER_MARGIN_M = 0.03  # a pair this close in any sample stays checked
-SELF_PADDING_M = 0.002  # clearance kept between the arm's own links [m]
+SELF_PADDING_M = 0.0005  # clearance kept between the arm's own links [m]
 
 
 @dataclass(frozen=True)

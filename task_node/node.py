@@ -91,6 +91,7 @@ class Detection:
     requested_s: float = 0.0  # sim time of the request (the frame must be newer)
     answered_s: float = 0.0  # sim time the answer arrived
     rejected: str = ""  # perception's reasons for the objects it would not pick
+    occupied_px: int = 0  # bin pixels clearly above its floor
 
 
 class TaskNode(Node):
@@ -425,7 +426,8 @@ class TaskNode(Node):
                                       np.array([marker.scale.x, marker.scale.y, marker.scale.z]),
                                       marker.type == marker.CYLINDER))
         return Detection(status["result"], status.get("reason", ""), picks, objects,
-                         rejected=status.get("rejected", ""), **times)
+                         rejected=status.get("rejected", ""),
+                         occupied_px=int(status.get("occupied_px", 0)), **times)
 
     # --- reporting --------------------------------------------------------------------------
     def report_phase(self, phase: str, program) -> None:

@@ -29,6 +29,7 @@ from task_node.grasp import along_tool_z, held_box_in_tool, keep_yaw, object_at,
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
+PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement
 
 
 class Phase(enum.Enum):
@@ -76,6 +77,7 @@ class TaskSettings:
     target_rim_z_m: float = 0.17  # world height of the target bin's rim [m]
     place_clearance_m: float = 0.03  # held object's bottom above the rim at release [m]
     largest_extent_m: float = 0.25  # how far a held object no one measured may hang [m]
+    target_view_clear_fraction: float = 0.4  # of the return, before the target view is clear
 
 
 @dataclass
@@ -88,6 +90,7 @@ class PickRecord:
     phases: list = field(default_factory=list)  # (phase, start_s, end_s)
     waits: list = field(default_factory=list)  # (for what, start_s, end_s)
     ideal_s: float = 0.0  # sum of the planner's time-optimal durations of its motions
+    placement: str = ""  # what the target camera saw after the release
 
 
 class BinTransferProgram:
@@ -104,6 +107,8 @@ class BinTransferProgram:
         self.sensing_intervals: list[tuple[float, float]] = []
         self.planning_intervals: list[tuple[float, float]] = []
         self._placed_area: dict[str, float] = {}  # footprint placed under each target slot
+        self._placement_pending = None  # (record, detection key) of the last placement
+        self._target_occupied_px: int | None = None
 
     # --- small helpers -----------------------------------------------------------------------
     def _enter(self, phase: Phase, record: PickRecord | None = None) -> None:
@@ -150,8 +155,11 @@ class BinTransferProgram:
             if plan is None:
                 self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
                 plan = self._wait_plan(replan(), record, label)
-            if plan.failed:
-                raise TaskFailed(f"no {label} motion: {plan.reason}")
+            if plan.failed:  # e.g. the arm crept past the planner's start tolerance: again
+                if attempt == self.settings.motion_retries:
+                    raise TaskFailed(f"no {label} motion: {plan.reason}")
+                plan = None
+                continue
             try:
                 self._execute(plan, label, record)
                 return
@@ -160,9 +168,8 @@ class BinTransferProgram:
                     raise
                 plan = None
 
-    def _sense(self, not_before_s: float):
-        key = self.io.request_detection(not_before_s)
-        return key
+    def _sense(self, not_before_s: float, bin_name: str = "source"):
+        return self.io.request_detection(not_before_s, bin_name)
 
     def _wait_detection(self, key, record: PickRecord | None):
         started = self.io.now_s()
@@ -272,7 +279,11 @@ class BinTransferProgram:
                     above_source, slot, named, held, place_height_m)
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
-            at_contact = self._execute(descend, "descend", record, contact=True)
+            try:
+                at_contact = self._execute(descend, "descend", record, contact=True)
+            except ExecutionFailed:  # pressed on something that gives: where it rests is contact
+                io.wait_rest(SETTLE_AFTER_CONTACT_S)
+                at_contact = io.current_q()
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
             lift = self._wait_plan(lift_key, record, "lift")
@@ -350,6 +361,11 @@ class BinTransferProgram:
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")
             self._enter(Phase.RETURN, record)
+            if record.result == "transferred":  # the target camera looks once the arm is away
+                self._check_placement()
+                self._placement_pending = (record, self._sense(
+                    io.now_s() + settings.target_view_clear_fraction * back.duration_s,
+                    "target"))
             if settings.mode == "async":
                 planned_descend = self._return_and_plan_next(back, record, detection_key,
                                                              attempts_by_object, above_source)
@@ -360,8 +376,27 @@ class BinTransferProgram:
                 self._execute(back, "return", record)
                 detection_key = self._sense(io.now_s())
             self._close(record)
+        self._check_placement()
         self._enter(Phase.DONE)
         return self.stop_reason
+
+    def _check_placement(self) -> None:
+        """The last placement, as the target camera saw it after the arm left: verified when
+        the bin's occupied pixels grew (an object came to rest in it). Read one cycle later, so
+        the check never holds the arm."""
+        if self._placement_pending is None:
+            return
+        record, key = self._placement_pending
+        self._placement_pending = None
+        seen = self.io.wait_detection(key, self.settings.detect_timeout_s)
+        if seen.result == "error":
+            record.placement = f"not checked: {seen.reason}"
+            return
+        before = self._target_occupied_px
+        grew = seen.occupied_px > (before or 0) + PLACED_MIN_PX
+        record.placement = "verified" if grew else (
+            f"not seen: target occupied {before} -> {seen.occupied_px} px")
+        self._target_occupied_px = max(seen.occupied_px, before or 0)
 
     # --- overlap ----------------------------------------------------------------------------
     def _execute_and_sense(self, plan, label, record, sense_at_s: float) -> None:

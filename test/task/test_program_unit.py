@@ -19,8 +19,9 @@ class FakePlan:
 class FakeIo:
     """Executes plans from a script: each plan name maps to 'ok' or 'refused'."""
 
-    def __init__(self, outcomes: dict[str, list[str]]):
+    def __init__(self, outcomes: dict[str, list[str]], unplannable: tuple[str, ...] = ()):
         self.outcomes = outcomes
+        self.unplannable = unplannable
         self.executed: list[str] = []
         self.requests = 0
         self.rests = 0
@@ -35,7 +36,7 @@ class FakeIo:
         self.rests += 1
 
     def wait_plan(self, key, timeout_s):
-        return FakePlan(key)
+        return FakePlan(key, failed=key in self.unplannable)
 
     def execute(self, plan, contact=False):
         outcome = self.outcomes[plan.name].pop(0)
@@ -70,11 +71,19 @@ def test_retries_are_bounded_and_the_failure_is_raised():
     assert len(io.executed) == 3
 
 
+def test_a_plan_refused_by_the_planner_is_asked_for_again_from_rest():
+    io = FakeIo({"replan2": ["ok"]}, unplannable=("replan1",))
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    program(io)._execute_replanning(FakePlan("lift", failed=True), io.replan, "lift", record)
+    assert io.executed == ["replan2:ok"] and io.rests == 2
+
+
 def test_a_plan_that_cannot_be_made_is_a_task_failure():
-    io = FakeIo({})
+    io = FakeIo({}, unplannable=("replan1", "replan2"))
     record = type("R", (), {"waits": [], "ideal_s": 0.0})()
     with pytest.raises(TaskFailed, match="no lift motion"):
         program(io)._execute_replanning(FakePlan("lift", failed=True), io.replan, "lift", record)
+    assert io.executed == []
 
 
 def test_place_slot_is_the_least_filled_target_configuration():
