@@ -58,6 +58,7 @@ REST_VELOCITY_RAD_S = 0.02  # below the driver's 0.05 rad/s start tolerance
 SUCTION_DEADLINE_S = 5.0  # sim time for the gripper service to answer
 SETTLED_RAD = 0.006  # within the driver's 0.01 rad start tolerance, with room
 SETTLE_WAIT_S = 0.5
+STORE_HORIZON_S = 30.0  # perception results nobody claimed are dropped this much later (sim)
 
 PARAMETERS = (
     ParameterSpec("cell_description", "", "path of the cell description YAML; '' = default"),
@@ -393,8 +394,8 @@ class TaskNode(Node):
         return stamp_key(header.stamp)
 
     def wait_detection(self, key: str, timeout_s: float) -> Detection:
-        """Perception's answer to ``key``. What it answered, and every stored result of a frame
-        no newer than this one, is dropped: the store holds only what is still to be read."""
+        """Perception's answer to ``key``, taken out of the store; results of frames long
+        before it that nobody claimed are dropped, so the store stays small."""
         try:
             status = self._wait(lambda: self._detections.get(key), timeout_s,
                                 f"detection {key}")
@@ -411,12 +412,14 @@ class TaskNode(Node):
             self._wait(lambda: stamp in self._latest_picks and (
                 stamp in self._latest_objects or status["objects"] == "0"), 5.0,
                 "the detection's picks and objects")
-            picks_msg, objects_msg = self._latest_picks[stamp], self._latest_objects.get(stamp)
-        finally:
-            with self._condition:
-                for store in (self._latest_picks, self._latest_objects):
-                    for old in [s for s in store if s <= stamp]:
-                        del store[old]
+        except TaskFailed as error:
+            return Detection("error", str(error), [], [], **times)
+        with self._condition:
+            picks_msg = self._latest_picks.pop(stamp)
+            objects_msg = self._latest_objects.pop(stamp, None)
+            for store in (self._latest_picks, self._latest_objects):  # unclaimed, long ago
+                for old in [s for s in store if s < stamp - STORE_HORIZON_S]:
+                    del store[old]
         picks = [pose_msg_to_matrix(p) for p in picks_msg.poses]
         objects = []
         for marker in getattr(objects_msg, "markers", []):

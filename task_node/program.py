@@ -149,8 +149,10 @@ class BinTransferProgram:
     def _execute_replanning(self, plan, replan, label: str, record: PickRecord) -> None:
         """Run ``plan`` (None: plan it now). A move the driver refused, or that did not end
         in time, is planned again from where the arm rests (``replan()`` returns the planner
-        key) up to ``motion_retries`` times: near contact an arm can creep after a plan was
-        made from its position, and the driver rightly refuses a start that far off."""
+        key; it sends the task's own fresh joint state as the start, so a planner busy with
+        other work does not judge it stale) up to ``motion_retries`` times: near contact an
+        arm can creep after a plan was made from its position, and the driver rightly refuses
+        a start that far off."""
         for attempt in range(self.settings.motion_retries + 1):
             if plan is None:
                 self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
@@ -190,7 +192,7 @@ class BinTransferProgram:
         self._enter(Phase.STARTING, first)
         # From where the arm stands (the driver checks it is still there when it runs).
         self._execute_replanning(
-            None, lambda: io.plan_joint(io.current_q(), above_source, "start=current"),
+            None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
             "to source", first)
         detection_key = self._sense(io.now_s())
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
@@ -291,11 +293,11 @@ class BinTransferProgram:
                 # The object stopped the cup short of the planned contact: lift from there.
                 lift = self._wait_plan(io.plan_cartesian(
                     io.current_q(), [pick["pre"], io.tool_pose(above_source)],
-                    f"held={held};start=current"), record, "lift")
+                    f"held={held};start=planned"), record, "lift")
             if lift.failed:  # lift without the held body: the check is then the arm's only
                 lift = self._wait_plan(io.plan_cartesian(
                     io.current_q(), [pick["pre"], io.tool_pose(above_source)],
-                    "start=current"), record, "lift")
+                    "start=planned"), record, "lift")
             if not sealed:
                 self._enter(Phase.RETREAT, record)
                 io.set_suction(False)
@@ -311,7 +313,7 @@ class BinTransferProgram:
             if lift.failed:
                 raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
             self._execute_replanning(lift, lambda pre=pick["pre"]: io.plan_cartesian(
-                io.current_q(), [pre, io.tool_pose(above_source)], "start=current"),
+                io.current_q(), [pre, io.tool_pose(above_source)], "start=planned"),
                 "lift", record)
             if settings.mode != "async":
                 transfer_key, place_key, return_key = self._request_place(
@@ -356,7 +358,7 @@ class BinTransferProgram:
                 self._execute_replanning(
                     None if raise_key is None else self._wait_plan(raise_key, record, "raise"),
                     lambda over=over_slot: io.plan_cartesian(
-                        io.current_q(), [over], "start=current"), "raise", record)
+                        io.current_q(), [over], "start=planned"), "raise", record)
             back = self._wait_plan(return_key, record, "return")
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")
