@@ -70,11 +70,21 @@ def top_face_visible_fraction(model, pose, mask_pixels_world, camera, camera_pos
 
 
 def pick_on_face(model, pose, tool_pose, cup_radius_m) -> bool:
+    """The pick lies on a surface of the object the cup seals on: a flat face with the lip
+    inside it, or a cylinder's side approached square to it."""
     local = pose[:3, :3].T @ (tool_pose[:3, 3] - pose[:3, 3])
     half = np.array(model.size_m) / 2
     if model.shape == "cylinder":
         on_end = abs(abs(local[2]) - half[2]) < ON_FACE_TOLERANCE_M
-        return bool(on_end and np.hypot(local[0], local[1]) + cup_radius_m <= half[0] + 0.002)
+        if on_end and np.hypot(local[0], local[1]) + cup_radius_m <= half[0] + 0.002:
+            return True
+        # On the side (a cylinder lying down), the lip inside the length, approached along the
+        # surface normal: the bellows conforms to the curvature there.
+        radial = np.array([local[0], local[1], 0.0])
+        on_side = abs(np.linalg.norm(radial) - model.radius_m) < ON_FACE_TOLERANCE_M
+        normal = pose[:3, :3] @ (radial / max(np.linalg.norm(radial), 1e-9))
+        square = float(-tool_pose[:3, 2] @ normal) > np.cos(np.radians(15.0))
+        return bool(on_side and square and abs(local[2]) + cup_radius_m <= half[2] + 0.002)
     for k in range(3):
         if abs(abs(local[k]) - half[k]) < ON_FACE_TOLERANCE_M:
             others = [a for a in range(3) if a != k]

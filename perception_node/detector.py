@@ -19,10 +19,11 @@ from cell_core.description import CellDescription
 from cell_core.errors import CellError
 from cell_core.poses import invert, transform_points
 from perception_node.bin_detection import BinEstimate, detect_bin
+from perception_node.cylinder_fit import fit_lying_cylinder, top_line_tool_pose
 from perception_node.model_fit import CameraView, FitSettings, ObjectFit, fit_face
-from perception_node.pick_point import Pick, pick_on_face
+from perception_node.pick_point import Pick, pick_on_face, side_pick
 from perception_node.point_cloud import filtered_depth_m, world_points
-from perception_node.segmentation import SegmentationSettings, inside_bin, segment_faces
+from perception_node.segmentation import SegmentationSettings, inside_bin, segment_regions
 
 MAX_FACE_TILT_DEG = 50.0  # the cup seals within 15 deg; the arm tilts the rest (planner decides)
 Z_TIE_M = 0.01  # faces within this height count as equally high
@@ -82,7 +83,7 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     description = cell.bins[bin_name]
     estimate = detect_bin(raw_points, description)
     detection = Detection(bins={bin_name: estimate})
-    faces = segment_faces(points, rgb, estimate.pose, description, segmentation)
+    faces, unexplained = segment_regions(points, rgb, estimate.pose, description, segmentation)
     detection.faces = len(faces)
     # The scene near the bin (its walls and floor included): what occludes and supports.
     near_bin = inside_bin(points, estimate.pose, description, NEAR_BIN)
@@ -101,6 +102,10 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
         if fit is None:
             continue
         detection.objects.append(fit)
+    for region in unexplained:  # curved surfaces: a cylinder lying on its side
+        fit = fit_lying_cylinder(region, points, rgb, models, view, fitting)
+        if fit is not None:
+            detection.objects.append(fit)
     detection.objects = _unique_objects(detection.objects)
     for fit in detection.objects:
         reason = _unreachable(cell, estimate, fit)
@@ -110,7 +115,8 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
         if reason:
             detection.rejected.append(f"{fit.model.name}: {reason}")
             continue
-        pick = pick_on_face(fit, camera_pose[:3, 3], camera_matrix[0, 0], cup_radius)
+        pick = side_pick(fit, top_line_tool_pose(fit)) if fit.lying_cylinder else \
+            pick_on_face(fit, camera_pose[:3, 3], camera_matrix[0, 0], cup_radius)
         if pick is None:
             detection.rejected.append(f"{fit.model.name}: no flat spot as large as the cup")
             continue

@@ -109,6 +109,7 @@ class ObjectFit:
     support: float = 1.0  # share of the visible model surface the depth image confirms
     violation: float = 0.0  # share the camera sees through
     ambiguous: bool = False  # another way round fits about as well, somewhere else
+    lying_cylinder: bool = False  # fitted to a cylinder's side, not to a flat face
 
     @property
     def confident(self) -> bool:

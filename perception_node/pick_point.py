@@ -54,6 +54,11 @@ def pick_on_face(fit: ObjectFit, camera_position_world: np.ndarray, focal_px: fl
                 float(np.linalg.norm(position - centre)))
 
 
+def side_pick(fit: ObjectFit, tool_pose_world: np.ndarray) -> Pick:
+    """A pick on a curved side (a lying cylinder's top line): clearance half its length."""
+    return Pick(fit, tool_pose_world, fit.rectangle.long_m / 2, 0.0)
+
+
 def _tool_on_face(fit: ObjectFit, position_world: np.ndarray) -> np.ndarray:
     tool = np.eye(4)
     z_axis = -fit.face.normal_world

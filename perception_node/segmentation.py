@@ -157,16 +157,34 @@ def segment_faces(points_world: np.ndarray, rgb: np.ndarray, bin_pose: BinPose,
                   description: BinDescription,
                   settings: SegmentationSettings = SegmentationSettings()) -> list[Face]:
     """Flat faces in the bin. ``points_world`` should come from median-filtered depth."""
+    return segment_regions(points_world, rgb, bin_pose, description, settings)[0]
+
+
+def segment_regions(points_world: np.ndarray, rgb: np.ndarray, bin_pose: BinPose,
+                    description: BinDescription,
+                    settings: SegmentationSettings = SegmentationSettings(),
+                    min_unexplained_px: int = 80) -> tuple[list[Face], list[np.ndarray]]:
+    """Flat faces, and the parts of regions no flat face explains (each the largest connected
+    part left, at least ``min_unexplained_px``): curved surfaces, such as a cylinder's side."""
     valid = np.all(np.isfinite(points_world), axis=-1)
     region = valid & inside_bin(points_world, bin_pose, description, settings)
     region &= ~edges(points_world, rgb, settings)
     count, labels = cv2.connectedComponents(region.astype(np.uint8), connectivity=4)
-    faces = []
+    faces, unexplained = [], []
     for label in range(1, count):
         mask = labels == label
         if mask.sum() < settings.min_pixels:
             continue
         face = _face(points_world, rgb, mask, settings)
-        faces.extend([face] if face is not None else
-                     _split_planes(points_world, rgb, mask, settings))
-    return faces
+        found = [face] if face is not None else _split_planes(points_world, rgb, mask,
+                                                              settings)
+        faces.extend(found)
+        left = mask.copy()
+        for explained in found:
+            left[explained.pixels[:, 0], explained.pixels[:, 1]] = False
+        left = cv2.morphologyEx(left.astype(np.uint8), cv2.MORPH_OPEN,
+                                np.ones((3, 3), np.uint8)).astype(bool)
+        part = _largest_component(left)
+        if part.sum() >= min_unexplained_px:
+            unexplained.append(part)
+    return faces, unexplained

@@ -1,8 +1,11 @@
 """Simulated vacuum gripper: seal detection by ray tests around the cup lip, load-limited hold.
 
 A seal forms only when suction is on and at least ``seal_rim_fraction`` of the rays cast around
-the lip (over the bellows' compliance range) hit the same catalogued object, with surface
-normals within ``seal_max_tilt_deg`` of the cup axis. The object is then held by a fixed
+the lip (over the bellows' compliance range) hit the same catalogued object, on a surface the
+lip can conform to: the plane through the hit points is within ``seal_max_tilt_deg`` of square
+to the cup axis, and no hit is farther from that plane than half the compliance. A bellows lip
+follows gentle curvature (a can's side: 2.6 mm of sag across the lip) but not an edge or a
+steep face. The object is then held by a fixed
 constraint at the pose it already has (nothing is moved to the cup). The hold breaks when the
 load the cup must carry exceeds ``max_holding_force_n``:
 
@@ -46,6 +49,23 @@ class SealProbe:
     rim_fraction: float
 
 
+def lip_contact_fraction(points_world: np.ndarray, axis: np.ndarray, ray_count: int,
+                         max_tilt_deg: float, conformance_m: float) -> float:
+    """Share of the lip on one surface it can seal on: the rays' hit points (on one body)
+    over ``ray_count``, or 0 when their plane is tilted more than ``max_tilt_deg`` from square
+    to ``axis`` or a point lies more than ``conformance_m`` off that plane."""
+    if len(points_world) < 3:
+        return 0.0
+    centred = points_world - points_world.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    normal = vt[2]
+    if abs(float(normal @ axis)) < np.cos(np.radians(max_tilt_deg)):
+        return 0.0
+    if float(np.max(np.abs(centred @ normal))) > conformance_m:
+        return 0.0
+    return len(points_world) / ray_count
+
+
 class SuctionGripper:
     def __init__(self, world: SimWorld, tool: SuctionCupDescription, rng: np.random.Generator,
                  slip_probability: float = 0.0):
@@ -86,14 +106,13 @@ class SuctionGripper:
         starts = rim - axis * (reach * 0.98)
         ends = rim + axis * reach
         hits = self.client.rayTestBatch(starts.tolist(), ends.tolist())
-        cos_limit = np.cos(np.radians(self.tool.seal_max_tilt_deg))
         bodies = [h[0] for h in hits if h[0] >= 0 and self.world.object_index(h[0]) is not None]
         if not bodies:
             return SealProbe(None, 0.0)
         body = max(set(bodies), key=bodies.count)
-        good = sum(1 for hit in hits
-                   if hit[0] == body and np.dot(-np.asarray(hit[4]), axis) >= cos_limit)
-        return SealProbe(body, good / RAY_COUNT)
+        points = np.array([h[3] for h in hits if h[0] == body])
+        return SealProbe(body, lip_contact_fraction(
+            points, axis, RAY_COUNT, self.tool.seal_max_tilt_deg, self.tool.compliance_m / 2))
 
     def update(self, now_s: float, dt_s: float) -> HoldEnd | None:
         """Advance one physics step; returns how a hold ended during it, if one did."""

@@ -41,7 +41,53 @@ def ray_box(origin, directions, box: Box):
     return np.where(hit, t_near, np.inf), normal_local @ rotation.T
 
 
-def render(camera, boxes: list[Box], noise_m: float = 0.0, seed: int = 0):
+@dataclass(frozen=True)
+class Cylinder:
+    pose_world: np.ndarray  # (4, 4) centre, z along the axis
+    radius_m: float
+    half_height_m: float
+    rgb: tuple[float, float, float]
+
+
+def ray_cylinder(origin, directions, cylinder: Cylinder):
+    """Distance along each ray to the capped cylinder (inf: miss) and the world normal."""
+    rotation, centre = cylinder.pose_world[:3, :3], cylinder.pose_world[:3, 3]
+    o = (origin - centre) @ rotation
+    d = directions @ rotation
+    r, h = cylinder.radius_m, cylinder.half_height_m
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    b = 2 * (o[0] * d[:, 0] + o[1] * d[:, 1])
+    c = o[0] ** 2 + o[1] ** 2 - r * r
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = b * b - 4 * a * c
+        t_side = (-b - np.sqrt(np.where(disc >= 0, disc, np.nan))) / (2 * a)
+        z_side = o[2] + t_side * d[:, 2]
+        side_ok = (disc >= 0) & (t_side > 0) & (np.abs(z_side) <= h)
+        t_caps = np.stack([(h - o[2]) / d[:, 2], (-h - o[2]) / d[:, 2]], axis=1)
+    t_caps = np.where(np.isfinite(t_caps) & (t_caps > 0), t_caps, np.inf)
+    radial = np.stack([(o[0] + t_caps[:, k] * d[:, 0]) ** 2 + (o[1] + t_caps[:, k] * d[:, 1]) ** 2
+                       for k in range(2)], axis=1)
+    t_caps = np.where(radial <= r * r, t_caps, np.inf)
+    t_cap = np.min(t_caps, axis=1)
+    t = np.where(side_ok, t_side, np.inf)
+    use_cap = t_cap < t
+    t = np.where(use_cap, t_cap, t)
+    point = o + t[:, None] * d
+    normal_local = np.zeros_like(d)
+    normal_local[:, 0] = point[:, 0] / r
+    normal_local[:, 1] = point[:, 1] / r
+    normal_local[use_cap] = 0.0
+    normal_local[use_cap, 2] = np.sign(point[use_cap, 2])
+    normal_local = np.nan_to_num(normal_local)
+    return t, normal_local @ rotation.T
+
+
+def object_cylinder(model, position, rpy) -> Cylinder:
+    return Cylinder(matrix_from_xyz_rpy(position, rpy), model.radius_m, model.size_m[2] / 2,
+                    model.color_rgb)
+
+
+def render(camera, boxes: list, noise_m: float = 0.0, seed: int = 0):
     """(rgb uint8 (H, W, 3), depth [m] (H, W), 0 = nothing) seen by a CameraDescription."""
     k = camera.camera_matrix
     pose = camera.extrinsics.matrix
@@ -52,7 +98,8 @@ def render(camera, boxes: list[Box], noise_m: float = 0.0, seed: int = 0):
     best_t = np.full(len(directions), np.inf)
     color = np.zeros((len(directions), 3))
     for box in boxes:
-        t, normal = ray_box(pose[:3, 3], directions, box)
+        intersect = ray_cylinder if isinstance(box, Cylinder) else ray_box
+        t, normal = intersect(pose[:3, 3], directions, box)
         closer = t < best_t
         best_t[closer] = t[closer]
         shade = 0.55 + 0.45 * np.abs(normal[closer] @ LIGHT)

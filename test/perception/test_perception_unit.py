@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from synthetic_scene import bin_boxes, object_box, render, table_box
+from synthetic_scene import bin_boxes, object_box, object_cylinder, render, table_box
 
 from benchmarks.scoring import pick_on_face, rotation_error_deg
 from cell_core.description import BinPose
@@ -178,3 +178,42 @@ def test_soap_bar_on_its_side_is_picked_on_its_narrow_face(cell, bin_pose):
     truth[:3, 3] = centre
     assert pick_on_face(soap, truth, pick.tool_pose_world, cell.arm.end_effector.cup_radius_m)
     assert abs(pick.tool_pose_world[2, 3] - (z0 + 0.06)) < 0.004  # on the 60 mm high top
+
+
+@pytest.mark.parametrize("name, yaw", [("can", 0.3), ("jar", 1.4)])
+def test_lying_cylinder_is_fitted_and_picked_on_its_top_line(cell, bin_pose, name, yaw):
+    model = cell.objects[name]
+    z0 = floor_z(cell)
+    centre = in_bin(bin_pose, 0.03, -0.02, z0 + model.radius_m)
+    rpy = (np.pi / 2, 0.0, bin_pose.yaw_rad + yaw)  # axis horizontal
+    neighbour = object_box(cell.objects["tea_box"], in_bin(bin_pose, -0.12, 0.08, z0 + 0.03),
+                           (0.0, 0.0, bin_pose.yaw_rad))
+    rgb, depth = scene(cell, bin_pose, [object_cylinder(model, centre, rpy), neighbour],
+                       noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    fits = {f.model.name: f for f in detection.objects}
+    assert name in fits, detection.rejected
+    fit = fits[name]
+    assert fit.lying_cylinder
+    truth_axis = Rotation.from_euler("xyz", rpy).as_matrix()[:, 2]
+    assert abs(float(fit.pose_world[:3, 2] @ truth_axis)) > np.cos(np.radians(3.0))
+    # Across the axis and in height the centre is fixed by the circle; along it, by the ends.
+    assert np.linalg.norm(fit.pose_world[:3, 3] - centre) < 0.006
+    pick = next(p for p in detection.picks if p.fit is fit)
+    top = centre + np.array([0.0, 0.0, model.radius_m])
+    assert np.linalg.norm(pick.tool_pose_world[:3, 3] - top) < 0.008
+    assert pick.tool_pose_world[2, 2] < -0.99  # straight down onto the top line
+
+
+def test_standing_cylinder_is_not_taken_for_a_lying_one(cell, bin_pose):
+    model = cell.objects["can"]
+    z0 = floor_z(cell)
+    centre = in_bin(bin_pose, 0.0, 0.0, z0 + model.size_m[2] / 2)
+    rgb, depth = scene(cell, bin_pose, [object_cylinder(model, centre, (0, 0, 0))],
+                       noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    assert [f.lying_cylinder for f in detection.objects] == [False], detection.rejected
+    assert detection.picks and abs(detection.picks[0].tool_pose_world[2, 3]
+                                   - (z0 + model.size_m[2])) < 0.004

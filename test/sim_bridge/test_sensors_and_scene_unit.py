@@ -54,3 +54,27 @@ def test_scene_is_a_function_of_the_seed(cell):
         nominal = cell.bins[name].nominal
         assert np.all(np.abs(np.subtract(pose.center_xy_m, nominal.center_xy_m))
                       <= np.array(cell.bins[name].randomize_center_xy_m) + 1e-12)
+
+
+def _lip_hits(surface_z, radius_m=0.015 * 0.85, rays=16):
+    """Where vertical rays around the lip (cup pointing down at the origin) meet a surface."""
+    angles = np.linspace(0.0, 2 * np.pi, rays, endpoint=False)
+    x, y = radius_m * np.cos(angles), radius_m * np.sin(angles)
+    return np.stack([x, y, surface_z(x, y)], axis=1)
+
+
+def test_lip_seals_on_a_cans_side_but_not_on_a_steep_face_or_a_step():
+    from sim_bridge_node.suction import lip_contact_fraction
+
+    axis = np.array([0.0, 0.0, -1.0])
+    can_r = 0.033  # a can lying along x: its top line is at z = 0
+    can_side = _lip_hits(lambda x, y: np.sqrt(can_r**2 - y**2) - can_r)
+    assert lip_contact_fraction(can_side, axis, 16, 15.0, 0.004) == 1.0
+    slight = _lip_hits(lambda x, y: np.tan(np.radians(10)) * x)
+    assert lip_contact_fraction(slight, axis, 16, 15.0, 0.004) == 1.0
+    steep = _lip_hits(lambda x, y: np.tan(np.radians(25)) * x)
+    assert lip_contact_fraction(steep, axis, 16, 15.0, 0.004) == 0.0
+    step = _lip_hits(lambda x, y: np.where(x > 0, 0.0, -0.010))  # two surfaces 10 mm apart
+    assert lip_contact_fraction(step, axis, 16, 15.0, 0.004) == 0.0
+    half = can_side[can_side[:, 0] > 0]  # half the rays found nothing
+    assert lip_contact_fraction(half, axis, 16, 15.0, 0.004) == pytest.approx(0.5, abs=0.07)
