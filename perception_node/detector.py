@@ -25,7 +25,7 @@ from perception_node.pick_point import Pick, pick_on_face, side_pick
 from perception_node.point_cloud import filtered_depth_m, world_points
 from perception_node.segmentation import SegmentationSettings, inside_bin, segment_regions
 
-MAX_FACE_TILT_DEG = 50.0  # the cup seals within 15 deg; the arm tilts the rest (planner decides)
+MAX_FACE_TILT_DEG = 45.0  # the cup seals within 15 deg; the arm tilts the rest (planner decides)
 Z_TIE_M = 0.01  # faces within this height count as equally high
 NEIGHBOUR_RADIUS_M = 0.08
 DEFAULT_SEGMENTATION = SegmentationSettings()

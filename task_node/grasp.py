@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,21 @@ def turned_about_z(pose_world: np.ndarray, angle_rad: float) -> np.ndarray:
     c, s_ = np.cos(angle_rad), np.sin(angle_rad)
     turned = pose_world.copy()
     turned[:3, :2] = pose_world[:3, :2] @ np.array([[c, -s_], [s_, c]])
+    return turned
+
+
+def toward_vertical(pose_world: np.ndarray, max_deg: float) -> np.ndarray:
+    """The pose with its z axis turned toward straight down by up to ``max_deg`` (about the
+    point it is at): a tilted face approached less tilted, within what the seal tolerates."""
+    z = pose_world[:3, 2]
+    down = np.array([0.0, 0.0, -1.0])
+    tilt = float(np.arccos(np.clip(z @ down, -1.0, 1.0)))
+    axis = np.cross(z, down)
+    if tilt < 1e-6 or np.linalg.norm(axis) < 1e-9:
+        return pose_world.copy()
+    turn = Rotation.from_rotvec(axis / np.linalg.norm(axis) * min(tilt, np.radians(max_deg)))
+    turned = pose_world.copy()
+    turned[:3, :3] = turn.as_matrix() @ pose_world[:3, :3]
     return turned
 
 

@@ -370,11 +370,24 @@ class TaskNode(Node):
         return self.wait_arrival(plan, contact)
 
     # --- CellIo: suction --------------------------------------------------------------------
-    def set_suction(self, on: bool, timeout_s: float = SUCTION_DEADLINE_S) -> None:
+    def set_suction(self, on: bool, timeout_s: float = SUCTION_DEADLINE_S,
+                    attempts: int = 3) -> None:
+        """Call the gripper service with a deadline per call; the call is idempotent, so one
+        whose answer did not come (a response lost on the way) is made again."""
         request = SetBool.Request()
         request.data = on
-        future = self._suction.call_async(request)
-        self._wait(future.done, timeout_s, f"the suction service ({'on' if on else 'off'})")
+        for attempt in range(1, attempts + 1):
+            future = self._suction.call_async(request)
+            try:
+                self._wait(future.done, timeout_s / attempts,
+                           f"the suction service ({'on' if on else 'off'})")
+                return
+            except TaskFailed:
+                self._suction.remove_pending_request(future)  # no late answer is kept
+                if attempt == attempts:
+                    raise
+                self.get_logger().warning(f"suction {'on' if on else 'off'}: no answer in "
+                                          f"{timeout_s / attempts:.1f} s, calling again")
 
     def vacuum(self) -> bool:
         return self._vacuum

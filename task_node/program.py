@@ -24,7 +24,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cell_core.errors import CellError
-from task_node.grasp import along_tool_z, held_box_in_tool, keep_yaw, object_at, turned_about_z
+from task_node.grasp import (
+    along_tool_z,
+    held_box_in_tool,
+    keep_yaw,
+    object_at,
+    toward_vertical,
+    turned_about_z,
+)
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
@@ -63,6 +70,9 @@ class TaskSettings:
     mode: str = "async"  # async or sequential
     approach_m: float = 0.08  # pre-pick offset along the face normal [m]
     press_m: float = 0.004  # how far past the face the cup is driven (bellows) [m]
+    # A tilted face is approached up to this much closer to vertical than its normal: the lip
+    # seals within 15 deg, and a less tilted wrist reaches more of the bin [deg].
+    approach_tilt_relief_deg: float = 10.0
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     sense_after_fraction: float = 0.35  # of the transfer, before the source view is clear
@@ -465,7 +475,8 @@ class BinTransferProgram:
 
     def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0):
         current = self.io.tool_pose(self.io.named()["above_source"])
-        contact = turned_about_z(keep_yaw(pick_pose_world, current), np.radians(turn_deg))
+        upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg)
+        contact = turned_about_z(keep_yaw(upright, current), np.radians(turn_deg))
         return {"pose": pick_pose_world,
                 "contact": along_tool_z(contact, self.settings.press_m),
                 "pre": along_tool_z(contact, -self.settings.approach_m)}

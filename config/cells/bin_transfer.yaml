@@ -52,15 +52,17 @@ end_effectors:
     compliance_m: 0.008           # how far the bellows compresses or reaches to a surface [m]
     max_holding_force_n: 40.0     # pull-off force at the rated vacuum [N] (30 mm cup, -0.6 bar)
     seal_rim_fraction: 0.85       # share of the lip that must touch one surface to seal [1]
-    seal_max_tilt_deg: 15.0       # largest angle between cup axis and surface normal [deg]
+    seal_max_tilt_deg: 15.0       # largest tilt of the lip's contact plane to the cup axis [deg]
 
 table:
   size_m: [1.6, 1.6, 0.04]        # x, y, thickness [m]; its top face is the world z = 0 plane
   center_xy_m: [0.3, 0.0]         # centre of the top face in world [m]
 
-# Bins sit in the top-down reachable annulus (0.4 to 0.7 m from the base, after the warehouse
-# pipeline). Poses are of the bin's floor centre on the table; yaw turns the bin's x (length) axis.
-reach_annulus_m: [0.40, 0.70]
+# Where the tool reaches straight down to the bin floors: 0.35 to 0.76 m from the base (an
+# iiwa 14 R820 wrist centre then stays within 0.74 m of joint 2; the planner has the last word).
+# Bin centres sit inside it, perception offers picks only inside it. Poses are of the bin's
+# floor centre on the table; yaw turns the bin's x (length) axis.
+reach_annulus_m: [0.35, 0.76]
 bins:
   source:
     center_xy_m: [0.4366, -0.3664]  # 0.57 m from the base at -40 deg [m]

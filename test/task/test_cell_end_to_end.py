@@ -67,5 +67,6 @@ def test_small_scene_end_to_end(ros_context, domain_id, tmp_path, robot_descript
     assert summary["count_lost"] == "0" and summary["count_held"] == "0", summary
     # What the task node believes it transferred is what the simulator has in the target bin.
     assert int(summary["count_in_target_bin"]) == report["transferred"], (summary, report)
-    assert report["transferred"] >= OBJECTS - 1, (summary, report["stop_reason"])
+    # Every object reached the target bin (the lying can included).
+    assert report["transferred"] == OBJECTS, (summary, report["stop_reason"])
     assert report["mode"] == mode

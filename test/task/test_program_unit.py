@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from task_node.grasp import turned_about_z
+from task_node.grasp import toward_vertical, turned_about_z
 from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
 
 
@@ -101,3 +101,19 @@ def test_turned_about_z_keeps_the_approach_axis():
     turned = turned_about_z(pose, np.pi / 2)
     assert np.allclose(turned[:3, 2], pose[:3, 2])
     assert np.allclose(turned[:3, 0], pose[:3, 1])
+
+
+def test_toward_vertical_relieves_tilt_up_to_the_limit_and_keeps_the_point():
+    from scipy.spatial.transform import Rotation
+
+    pose = np.eye(4)
+    pose[:3, :3] = (Rotation.from_euler("y", 30, degrees=True)
+                    * Rotation.from_euler("x", 180, degrees=True)).as_matrix()
+    pose[:3, 3] = (0.5, -0.3, 0.1)
+    relieved = toward_vertical(pose, 10.0)
+    tilt = np.degrees(np.arccos(-relieved[2, 2]))
+    assert tilt == pytest.approx(20.0, abs=1e-6)
+    assert np.allclose(relieved[:3, 3], pose[:3, 3])
+    assert np.allclose(relieved[:3, :3] @ relieved[:3, :3].T, np.eye(3))
+    slight = toward_vertical(pose, 45.0)  # never past vertical
+    assert slight[2, 2] == pytest.approx(-1.0)
