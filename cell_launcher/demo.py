@@ -22,6 +22,9 @@ from cell_launcher.processes import REPO_ROOT, NodeProcesses
 from cell_launcher.timeline import write_timeline
 
 NODES = ("sim_bridge_node", "planner_node", "perception_node", "task_node")
+# The ideal cycle: the planner's time-optimal durations of one pick's motions plus the suction
+# dwell, vacuum build-up at contact and its release (about 0.1 s each on a real ejector).
+SUCTION_DWELL_S = 0.2
 
 
 def params_file(node: str) -> str:
@@ -45,7 +48,7 @@ def summarize(report: dict, summary: dict, args, wall_s: float, sim_s: float | N
     waiting_s = _union_length([(a, b) for p in picks for _, a, b in p.get("waits", [])],
                               first_motion_s, last_release_s)
     cycles = [p["ended_s"] - p["started_s"] for p in picks if p.get("result") == "transferred"]
-    ideal = [p["ideal_s"] for p in picks if p.get("result") == "transferred"]
+    ideal = [p["ideal_s"] + SUCTION_DWELL_S for p in picks if p.get("result") == "transferred"]
     sim_s = float(summary.get("sim_time_s", 0.0)) if sim_s is None else sim_s
     success = transferred / attempts if attempts else 0.0
     per_hour = 3600.0 * transferred / run_s if transferred else 0.0

@@ -17,9 +17,11 @@ import numpy as np
 from cell_core.camera_geometry import project
 from cell_core.description import CellDescription
 from cell_core.errors import CellError
+from cell_core.height_grid import HeightGrid
 from cell_core.poses import invert, transform_points
 from perception_node.bin_detection import BinEstimate, detect_bin
 from perception_node.cylinder_fit import fit_lying_cylinder, top_line_tool_pose
+from perception_node.height_map import height_grid
 from perception_node.model_fit import CameraView, FitSettings, ObjectFit, fit_face
 from perception_node.pick_point import Pick, pick_on_face, side_pick
 from perception_node.point_cloud import filtered_depth_m, world_points
@@ -49,6 +51,7 @@ class Detection:
     faces: int = 0
     occupied_px: int = 0  # bin pixels clearly above the floor: 0 means the bin looks empty
     invalid_px: int = 0  # bin pixels without valid depth
+    heights: HeightGrid | None = None  # how high the contents stand, per cell
 
     @property
     def empty(self) -> bool:
@@ -82,7 +85,8 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     bin_name = camera.looks_at_bin
     description = cell.bins[bin_name]
     estimate = detect_bin(raw_points, description)
-    detection = Detection(bins={bin_name: estimate})
+    detection = Detection(bins={bin_name: estimate},
+                          heights=height_grid(points, estimate.pose, description))
     faces, unexplained = segment_regions(points, rgb, estimate.pose, description, segmentation)
     detection.faces = len(faces)
     # The scene near the bin (its walls and floor included): what occludes and supports.

@@ -241,6 +241,7 @@ class PerceptionNode(Node):
             "objects": len(detection.objects), "picks": len(detection.picks),
             "occupied_px": detection.occupied_px, "invalid_px": detection.invalid_px,
             "rejected": " | ".join(detection.rejected),
+            "height_grid": detection.heights.encode() if detection.heights else "",
             "objects_list": ",".join(f.model.name for f in detection.objects)})
         if self.config.publish_annotated:
             annotated = annotate(frame.rgb, detection, k, camera.extrinsics.matrix)

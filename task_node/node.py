@@ -32,6 +32,7 @@ from visualization_msgs.msg import MarkerArray
 
 from cell_core.description import load_cell_description
 from cell_core.errors import CellError
+from cell_core.height_grid import HeightGrid, HeightGridError
 from cell_core.kinematics import ArmKinematics
 from cell_core.msg_to_numpy import (
     joint_state_positions,
@@ -55,7 +56,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ARRIVAL_TOLERANCE_RAD = 0.01
 REST_VELOCITY_RAD_S = 0.02  # below the driver's 0.05 rad/s start tolerance
-SUCTION_DEADLINE_S = 5.0  # sim time for the gripper service to answer
+SUCTION_DEADLINE_S = 15.0  # sim time for the gripper service to answer, all calls together
 SETTLED_RAD = 0.006  # within the driver's 0.01 rad start tolerance, with room
 SETTLE_WAIT_S = 0.5
 STORE_HORIZON_S = 30.0  # perception results nobody claimed are dropped this much later (sim)
@@ -93,6 +94,7 @@ class Detection:
     answered_s: float = 0.0  # sim time the answer arrived
     rejected: str = ""  # perception's reasons for the objects it would not pick
     occupied_px: int = 0  # bin pixels clearly above its floor
+    heights: HeightGrid | None = None  # how high the bin's contents stand
 
 
 class TaskNode(Node):
@@ -371,7 +373,7 @@ class TaskNode(Node):
 
     # --- CellIo: suction --------------------------------------------------------------------
     def set_suction(self, on: bool, timeout_s: float = SUCTION_DEADLINE_S,
-                    attempts: int = 3) -> None:
+                    attempts: int = 5) -> None:
         """Call the gripper service with a deadline per call; the call is idempotent, so one
         whose answer did not come (a response lost on the way) is made again."""
         request = SetBool.Request()
@@ -441,9 +443,19 @@ class TaskNode(Node):
             objects.append(SeenObject(marker.ns, pose_msg_to_matrix(marker.pose),
                                       np.array([marker.scale.x, marker.scale.y, marker.scale.z]),
                                       marker.type == marker.CYLINDER))
+        heights = None
+        if status.get("height_grid"):
+            try:
+                heights = HeightGrid.decode(status["height_grid"])
+            except HeightGridError as error:
+                self.get_logger().warning(f"detection {key}: {error}")
         return Detection(status["result"], status.get("reason", ""), picks, objects,
                          rejected=status.get("rejected", ""),
-                         occupied_px=int(status.get("occupied_px", 0)), **times)
+                         occupied_px=int(status.get("occupied_px", 0)), heights=heights, **times)
+
+    def detection_ready(self, key: str) -> bool:
+        with self._condition:
+            return key in self._detections
 
     # --- reporting --------------------------------------------------------------------------
     def report_phase(self, phase: str, program) -> None:

@@ -36,6 +36,7 @@ from task_node.grasp import (
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
+PILE_CLEARANCE_M = 0.02  # a placed object's bottom this far above the pile under it
 PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement
 
 
@@ -119,6 +120,7 @@ class BinTransferProgram:
         self._placed_area: dict[str, float] = {}  # footprint placed under each target slot
         self._placement_pending = None  # (record, detection key) of the last placement
         self._target_occupied_px: int | None = None
+        self._target_heights = None  # HeightGrid of the target bin, from its last look
 
     # --- small helpers -----------------------------------------------------------------------
     def _enter(self, phase: Phase, record: PickRecord | None = None) -> None:
@@ -151,10 +153,22 @@ class BinTransferProgram:
 
     def _execute(self, plan, label: str, record: PickRecord, contact: bool = False):
         started = self.io.now_s()
-        final = self.io.execute(plan, contact) if contact else self.io.execute(plan)
-        self.motion_intervals.append((started, self.io.now_s(), label))
+        try:
+            final = self.io.execute(plan, contact) if contact else self.io.execute(plan)
+        finally:  # a move that failed still moved (or stood) for that long
+            self.motion_intervals.append((started, self.io.now_s(), label))
         record.ideal_s += plan.ideal_duration_s
         return final
+
+    def _execute_into_contact(self, plan, label: str, record: PickRecord) -> np.ndarray:
+        """A move that may end on something (the cup on an object, a held object on a pile):
+        where the arm comes to rest is its end. Pressed on something that gives way, it may not
+        come to rest by the deadline; then where it is, once settled, is the contact."""
+        try:
+            return self._execute(plan, label, record, contact=True)
+        except ExecutionFailed:
+            self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
+            return self.io.current_q()
 
     def _execute_replanning(self, plan, replan, label: str, record: PickRecord) -> None:
         """Run ``plan`` (None: plan it now). A move the driver refused, or that did not end
@@ -204,6 +218,7 @@ class BinTransferProgram:
         self._execute_replanning(
             None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
             "to source", first)
+        self._placement_pending = (None, self._sense(io.now_s(), "target"))  # how full it is
         detection_key = self._sense(io.now_s())
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
         attempts_by_object: dict[str, int] = {}
@@ -283,19 +298,16 @@ class BinTransferProgram:
             lift_key = io.plan_cartesian(descend.final_q,
                                          [pick["pre"], io.tool_pose(above_source)],
                                          f"held={held};start=planned")
-            slot = self._place_slot(named)
-            place_height_m = (held_box_in_tool(seen, pick_tool)[2] if seen
-                              else settings.largest_extent_m)
+            box = held_box_in_tool(seen, pick_tool) if seen else (
+                settings.largest_extent_m, settings.largest_extent_m, settings.largest_extent_m)
+            self._check_placement(wait=False)  # the target's latest heights, if they are in
+            slot, pile_z_m = self._place_slot(named, 0.5 * float(np.hypot(box[0], box[1])))
             if settings.mode == "async":
-                transfer_key, place_key, return_key = self._request_place(
-                    above_source, slot, named, held, place_height_m)
+                transfer_key, place_keys, return_key = self._request_place(
+                    above_source, slot, named, held, box[2], pile_z_m)
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
-            try:
-                at_contact = self._execute(descend, "descend", record, contact=True)
-            except ExecutionFailed:  # pressed on something that gives: where it rests is contact
-                io.wait_rest(SETTLE_AFTER_CONTACT_S)
-                at_contact = io.current_q()
+            at_contact = self._execute_into_contact(descend, "descend", record)
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
             lift = self._wait_plan(lift_key, record, "lift")
@@ -326,8 +338,8 @@ class BinTransferProgram:
                 io.current_q(), [pre, io.tool_pose(above_source)], "start=planned"),
                 "lift", record)
             if settings.mode != "async":
-                transfer_key, place_key, return_key = self._request_place(
-                    above_source, slot, named, held, place_height_m)
+                transfer_key, place_keys, return_key = self._request_place(
+                    above_source, slot, named, held, box[2], pile_z_m)
             transfer = self._wait_plan(transfer_key, record, "transfer")
             if transfer.failed:
                 raise TaskFailed(f"no transfer motion: {transfer.reason}")
@@ -338,16 +350,19 @@ class BinTransferProgram:
                 detection_key = self._pending_detection
             else:
                 self._execute(transfer, "transfer", record)
-            place = self._wait_plan(place_key, record, "place")
+            for place_key in place_keys:  # just above the pile, else just above the rim
+                place = self._wait_plan(place_key, record, "place")
+                if not place.failed:
+                    break
             raise_key = None
-            if not place.failed:  # lower to just above the rim: a short drop stays in the bin
+            if not place.failed:  # lowered: a short drop stays in the bin
                 raise_key = io.plan_cartesian(place.final_q, [io.tool_pose(named[slot])],
                                               "start=planned")
                 self._enter(Phase.PLACE, record)
                 # Into contact: the pile in the target bin may stand higher than the rim (the
                 # planner does not know it); where it stops the object, the object is placed,
                 # and the rise is planned from where the arm rests once it has let go.
-                at_place = self._execute(place, "place", record, contact=True)
+                at_place = self._execute_into_contact(place, "place", record)
                 if float(np.max(np.abs(at_place - place.final_q))) > CONTACT_REPLAN_RAD:
                     raise_key = None
             self._enter(Phase.RELEASE, record)
@@ -392,17 +407,26 @@ class BinTransferProgram:
         self._enter(Phase.DONE)
         return self.stop_reason
 
-    def _check_placement(self) -> None:
+    def _check_placement(self, wait: bool = True) -> None:
         """The last placement, as the target camera saw it after the arm left: verified when
-        the bin's occupied pixels grew (an object came to rest in it). Read one cycle later, so
-        the check never holds the arm."""
+        the bin's occupied pixels grew (an object came to rest in it); its height grid is where
+        the next object goes. Read a cycle later (``wait`` False: only if it is in), so the
+        check never holds the arm."""
         if self._placement_pending is None:
             return
         record, key = self._placement_pending
+        if not wait and not self.io.detection_ready(key):
+            return
         self._placement_pending = None
         seen = self.io.wait_detection(key, self.settings.detect_timeout_s)
         if seen.result == "error":
-            record.placement = f"not checked: {seen.reason}"
+            if record is not None:
+                record.placement = f"not checked: {seen.reason}"
+            return
+        if seen.heights is not None:
+            self._target_heights = seen.heights
+        if record is None:  # the look before the first placement
+            self._target_occupied_px = seen.occupied_px
             return
         before = self._target_occupied_px
         grew = seen.occupied_px > (before or 0) + PLACED_MIN_PX
@@ -445,22 +469,37 @@ class BinTransferProgram:
         return ahead
 
     # --- placing ----------------------------------------------------------------------------
-    def _place_slot(self, named) -> str:
-        """The target configuration (centre or a quadrant) with the least footprint under it."""
+    def _place_slot(self, named, radius_m: float) -> tuple[str, float | None]:
+        """The target configuration (centre or a quadrant) where the pile under an object of
+        ``radius_m`` is lowest, as the target camera last saw it (with the pile's height; the
+        least footprint placed there when it has not looked yet)."""
         slots = sorted(n for n in named if n.startswith("above_target"))
-        return min(slots, key=lambda n: self._placed_area.get(n, 0.0))
+        heights = self._target_heights
+        if heights is None:
+            return min(slots, key=lambda n: self._placed_area.get(n, 0.0)), None
+        rim = self.settings.target_rim_z_m
+        pile = {n: heights.highest_under(self.io.tool_pose(named[n])[:2, 3], radius_m, rim)
+                for n in slots}
+        slot = min(slots, key=lambda n: (round(pile[n], 2), self._placed_area.get(n, 0.0)))
+        return slot, pile[slot]
 
-    def _request_place(self, above_source, slot, named, held, height_m):
-        """Transfer to ``slot``, the lowering there, and the return from it (planner keys)."""
-        io = self.io
+    def _request_place(self, above_source, slot, named, held, height_m, pile_z_m):
+        """Transfer to ``slot``, the lowerings there (the object's bottom just above the pile,
+        and, in case that is refused, just above the rim) and the return (planner keys)."""
+        io, settings = self.io, self.settings
         over_slot = io.tool_pose(named[slot])
-        low = over_slot.copy()
-        low[2, 3] = min(over_slot[2, 3], self.settings.target_rim_z_m
-                        + self.settings.place_clearance_m + height_m)
+        bottoms = [settings.target_rim_z_m + settings.place_clearance_m]
+        if pile_z_m is not None and pile_z_m + PILE_CLEARANCE_M < bottoms[0] - 0.01:
+            bottoms.insert(0, pile_z_m + PILE_CLEARANCE_M)
+        place_keys = []
+        for bottom_z in bottoms:
+            low = over_slot.copy()
+            low[2, 3] = min(over_slot[2, 3], bottom_z + height_m)
+            place_keys.append(io.plan_cartesian(named[slot], [low],
+                                                f"held={held};start=planned"))
         transfer_key = io.plan_joint(above_source, named[slot], "held=envelope;start=planned")
-        place_key = io.plan_cartesian(named[slot], [low], f"held={held};start=planned")
         return_key = io.plan_joint(named[slot], above_source, "start=planned")
-        return transfer_key, place_key, return_key
+        return transfer_key, place_keys, return_key
 
     # --- choices ----------------------------------------------------------------------------
     def _choose(self, detection, attempts_by_object):

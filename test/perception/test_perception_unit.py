@@ -217,3 +217,16 @@ def test_standing_cylinder_is_not_taken_for_a_lying_one(cell, bin_pose):
     assert [f.lying_cylinder for f in detection.objects] == [False], detection.rejected
     assert detection.picks and abs(detection.picks[0].tool_pose_world[2, 3]
                                    - (z0 + model.size_m[2])) < 0.004
+
+
+def test_height_grid_shows_the_pile_and_the_floor(cell, bin_pose):
+    z0 = floor_z(cell)
+    shoe = cell.objects["shoe_box"]
+    centre = in_bin(bin_pose, -0.08, 0.0, z0 + 0.05)
+    rgb, depth = scene(cell, bin_pose, [object_box(shoe, centre, (0, 0, bin_pose.yaw_rad))],
+                       noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    grid = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix).heights
+    assert grid.highest_under(centre[:2], 0.03, np.nan) == pytest.approx(z0 + 0.10, abs=0.004)
+    free = in_bin(bin_pose, 0.15, 0.08, 0.0)[:2]  # the +x end: floor only
+    assert grid.highest_under(free, 0.02, np.nan) == pytest.approx(z0, abs=0.004)

@@ -86,13 +86,13 @@ def test_a_plan_that_cannot_be_made_is_a_task_failure():
     assert io.executed == []
 
 
-def test_place_slot_is_the_least_filled_target_configuration():
+def test_place_slot_before_the_target_camera_looked_is_the_least_filled():
     task = program(FakeIo({}))
     named = {"above_source": 0, "above_target": 0, "above_target_1": 0, "above_target_2": 0}
     task._placed_area = {"above_target": 0.03, "above_target_1": 0.01}
-    assert task._place_slot(named) == "above_target_2"
+    assert task._place_slot(named, 0.05) == ("above_target_2", None)
     task._placed_area["above_target_2"] = 0.02
-    assert task._place_slot(named) == "above_target_1"
+    assert task._place_slot(named, 0.05) == ("above_target_1", None)
 
 
 def test_turned_about_z_keeps_the_approach_axis():
@@ -117,3 +117,39 @@ def test_toward_vertical_relieves_tilt_up_to_the_limit_and_keeps_the_point():
     assert np.allclose(relieved[:3, :3] @ relieved[:3, :3].T, np.eye(3))
     slight = toward_vertical(pose, 45.0)  # never past vertical
     assert slight[2, 2] == pytest.approx(-1.0)
+
+
+def test_place_slot_is_where_the_target_pile_is_lowest():
+    from cell_core.height_grid import HeightGrid
+
+    class Io(FakeIo):
+        def tool_pose(self, q):
+            pose = np.eye(4)
+            pose[:2, 3] = q
+            return pose
+
+    top = np.full((4, 2), 0.01)
+    top[0, :] = 0.12  # a pile at the -x end
+    top[3, 1] = np.nan  # unseen: counts as the rim
+    grid = HeightGrid((0.0, 0.0), 0.0, 0.1, top)
+    task = program(Io({}))
+    task._target_heights = grid
+    named = {"above_target": np.array([0.0, 0.0]), "above_target_1": np.array([-0.15, 0.0]),
+             "above_target_2": np.array([0.15, 0.05])}
+    slot, pile = task._place_slot(named, 0.03)
+    assert slot == "above_target" and pile == pytest.approx(0.01)
+    task._target_heights = HeightGrid((0.0, 0.0), 0.0, 0.1, np.full((4, 2), 0.05))
+    task._placed_area = {"above_target": 0.02, "above_target_1": 0.01}
+    assert task._place_slot(named, 0.03)[0] == "above_target_2"  # level: least placed there
+
+
+def test_height_grid_round_trips_and_refuses_garbage():
+    from cell_core.height_grid import HeightGrid, HeightGridError
+
+    top = np.array([[0.01, 0.123], [np.nan, 0.2]])
+    grid = HeightGrid((0.4366, 0.3664), 2.2689, 0.04, top)
+    back = HeightGrid.decode(grid.encode())
+    assert np.allclose(back.top_z_m, top, equal_nan=True, atol=5e-4)
+    assert back.center_xy_m == pytest.approx(grid.center_xy_m, abs=5e-4)
+    with pytest.raises(HeightGridError, match="not a height grid"):
+        HeightGrid.decode("2x2@40:1,2:nonsense")
