@@ -19,7 +19,7 @@ from cell_core.description import CellDescription
 from cell_core.errors import CellError
 from cell_core.height_grid import HeightGrid
 from cell_core.poses import invert, transform_points
-from perception_node.bin_detection import BinEstimate, detect_bin
+from perception_node.bin_detection import BinEstimate, BinNotFound, detect_bin
 from perception_node.cylinder_fit import fit_lying_cylinder, top_line_tool_pose
 from perception_node.height_map import height_grid
 from perception_node.model_fit import CameraView, FitSettings, ObjectFit, fit_face
@@ -52,6 +52,7 @@ class Detection:
     occupied_px: int = 0  # bin pixels clearly above the floor: 0 means the bin looks empty
     invalid_px: int = 0  # bin pixels without valid depth
     heights: HeightGrid | None = None  # how high the contents stand, per cell
+    bin_measured: bool = True  # False: the rim was hidden, the last measured bin was used
 
     @property
     def empty(self) -> bool:
@@ -73,7 +74,11 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
                         depth_m: np.ndarray, camera_matrix: np.ndarray,
                         image_size_px: tuple[int, int] | None = None,
                         segmentation: SegmentationSettings = DEFAULT_SEGMENTATION,
-                        fitting: FitSettings = DEFAULT_FITTING) -> Detection:
+                        fitting: FitSettings = DEFAULT_FITTING,
+                        last_bin: BinEstimate | None = None) -> Detection:
+    """One detection. ``last_bin``: this camera's last measured bin, used (and said so in
+    ``bin_measured``) when the rim is hidden in this frame (an object lying on a wall, a pile
+    above the rim): bins do not move between frames, their contents do."""
     camera = cell.cameras[camera_name]
     width, height = image_size_px or (camera.width_px, camera.height_px)
     check_frame(rgb, depth_m, width, height)
@@ -84,8 +89,14 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     view = CameraView(camera_matrix, camera_pose, filtered, depth_m)
     bin_name = camera.looks_at_bin
     description = cell.bins[bin_name]
-    estimate = detect_bin(raw_points, description)
-    detection = Detection(bins={bin_name: estimate},
+    measured = True
+    try:
+        estimate = detect_bin(raw_points, description)
+    except BinNotFound:
+        if last_bin is None:
+            raise
+        estimate, measured = last_bin, False
+    detection = Detection(bins={bin_name: estimate}, bin_measured=measured,
                           heights=height_grid(points, estimate.pose, description))
     faces, unexplained = segment_regions(points, rgb, estimate.pose, description, segmentation)
     detection.faces = len(faces)

@@ -73,6 +73,7 @@ class PerceptionNode(Node):
         self.cell = load_cell_description(self.config.cell_description or None)
         self._lock = threading.Lock()
         self._frames: dict[str, Frame] = {}  # camera -> latest complete pair
+        self._last_bins: dict = {}  # camera -> its last measured BinEstimate (worker thread)
         self._partial: dict[str, dict[float, Frame]] = {}  # camera -> stamp -> half a pair
         self._info: dict[str, tuple] = {}  # camera -> (K, width, height)
         self._pending: list[Request] = []
@@ -198,7 +199,10 @@ class PerceptionNode(Node):
         started = time.perf_counter()
         try:
             detection = detect_bin_contents(self.cell, request.camera, frame.rgb, frame.depth_m,
-                                            k, (width, height))
+                                            k, (width, height),
+                                            last_bin=self._last_bins.get(request.camera))
+            if detection.bin_measured:
+                self._last_bins[request.camera] = next(iter(detection.bins.values()))
         except CellError as error:
             self._publish_status(request.key, request.header, "error", str(error),
                                  frame.stamp_s)
@@ -242,6 +246,7 @@ class PerceptionNode(Node):
             "occupied_px": detection.occupied_px, "invalid_px": detection.invalid_px,
             "rejected": " | ".join(detection.rejected),
             "height_grid": detection.heights.encode() if detection.heights else "",
+            "bin_measured": str(detection.bin_measured).lower(),
             "objects_list": ",".join(f.model.name for f in detection.objects)})
         if self.config.publish_annotated:
             annotated = annotate(frame.rgb, detection, k, camera.extrinsics.matrix)

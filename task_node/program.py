@@ -37,7 +37,8 @@ CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan th
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 PILE_CLEARANCE_M = 0.02  # a placed object's bottom this far above the pile under it
-PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement
+PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement,
+PLACED_MIN_RISE_M = 0.01  # ... or the pile where it was let go must rise this much
 
 
 class Phase(enum.Enum):
@@ -88,7 +89,7 @@ class TaskSettings:
     target_rim_z_m: float = 0.17  # world height of the target bin's rim [m]
     place_clearance_m: float = 0.03  # held object's bottom above the rim at release [m]
     largest_extent_m: float = 0.25  # how far a held object no one measured may hang [m]
-    target_view_clear_fraction: float = 0.4  # of the return, before the target view is clear
+    target_view_clear_fraction: float = 0.7  # of the return, before the target view is clear
 
 
 @dataclass
@@ -121,6 +122,7 @@ class BinTransferProgram:
         self._placement_pending = None  # (record, detection key) of the last placement
         self._target_occupied_px: int | None = None
         self._target_heights = None  # HeightGrid of the target bin, from its last look
+        self._placed_at = None  # (xy, radius) of the last placement
 
     # --- small helpers -----------------------------------------------------------------------
     def _enter(self, phase: Phase, record: PickRecord | None = None) -> None:
@@ -301,7 +303,8 @@ class BinTransferProgram:
             box = held_box_in_tool(seen, pick_tool) if seen else (
                 settings.largest_extent_m, settings.largest_extent_m, settings.largest_extent_m)
             self._check_placement(wait=False)  # the target's latest heights, if they are in
-            slot, pile_z_m = self._place_slot(named, 0.5 * float(np.hypot(box[0], box[1])))
+            place_radius_m = 0.5 * float(np.hypot(box[0], box[1]))
+            slot, pile_z_m = self._place_slot(named, place_radius_m)
             if settings.mode == "async":
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, slot, named, held, box[2], pile_z_m)
@@ -393,6 +396,7 @@ class BinTransferProgram:
                 self._placement_pending = (record, self._sense(
                     io.now_s() + settings.target_view_clear_fraction * back.duration_s,
                     "target"))
+                self._placed_at = (io.tool_pose(named[slot])[:2, 3], place_radius_m)
             if settings.mode == "async":
                 planned_descend = self._return_and_plan_next(back, record, detection_key,
                                                              attempts_by_object, above_source)
@@ -423,16 +427,23 @@ class BinTransferProgram:
             if record is not None:
                 record.placement = f"not checked: {seen.reason}"
             return
+        before_px, before_heights = self._target_occupied_px, self._target_heights
+        self._target_occupied_px = seen.occupied_px
         if seen.heights is not None:
             self._target_heights = seen.heights
         if record is None:  # the look before the first placement
-            self._target_occupied_px = seen.occupied_px
             return
-        before = self._target_occupied_px
-        grew = seen.occupied_px > (before or 0) + PLACED_MIN_PX
-        record.placement = "verified" if grew else (
-            f"not seen: target occupied {before} -> {seen.occupied_px} px")
-        self._target_occupied_px = max(seen.occupied_px, before or 0)
+        # Where it was let go the pile rose, or the bin shows more of something than before.
+        rose = False
+        if seen.heights is not None and before_heights is not None and self._placed_at:
+            xy, radius = self._placed_at
+            floor = 0.0  # unseen cells: nothing known to stand there
+            rose = seen.heights.highest_under(xy, radius, floor) > \
+                before_heights.highest_under(xy, radius, floor) + PLACED_MIN_RISE_M
+        grew = before_px is not None and seen.occupied_px > before_px + PLACED_MIN_PX
+        record.placement = "verified" if rose or grew else (
+            f"not seen: target occupied {before_px} -> {seen.occupied_px} px, no rise where "
+            "it was let go")
 
     # --- overlap ----------------------------------------------------------------------------
     def _execute_and_sense(self, plan, label, record, sense_at_s: float) -> None:

@@ -230,3 +230,17 @@ def test_height_grid_shows_the_pile_and_the_floor(cell, bin_pose):
     assert grid.highest_under(centre[:2], 0.03, np.nan) == pytest.approx(z0 + 0.10, abs=0.004)
     free = in_bin(bin_pose, 0.15, 0.08, 0.0)[:2]  # the +x end: floor only
     assert grid.highest_under(free, 0.02, np.nan) == pytest.approx(z0, abs=0.004)
+
+
+def test_hidden_rim_falls_back_to_the_last_measured_bin(cell, bin_pose):
+    camera = cell.cameras[CAMERA]
+    rgb, depth = scene(cell, bin_pose, [], noise_m=0.001)
+    first = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    assert first.bin_measured
+    hidden = depth.copy()
+    hidden[:, : depth.shape[1] // 2] = 0.0  # half the image without depth: one wall unseen
+    with pytest.raises(BinNotFound):
+        detect_bin_contents(cell, CAMERA, rgb, hidden, camera.camera_matrix)
+    again = detect_bin_contents(cell, CAMERA, rgb, hidden, camera.camera_matrix,
+                                last_bin=first.bins["source"])
+    assert not again.bin_measured and again.bins["source"] is first.bins["source"]
