@@ -77,7 +77,9 @@ class TaskSettings:
     approach_tilt_relief_deg: float = 10.0
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
-    sense_after_fraction: float = 0.35  # of the transfer, before the source view is clear
+    # Of the transfer, before the source view is clear: earlier, the held object still in the
+    # source camera's view was seen as one more object in the bin, and picked (no seal).
+    sense_after_fraction: float = 0.9
     max_attempts_per_object: int = 3
     empty_detections_to_stop: int = 2
     unpickable_detections_to_stop: int = 3  # looks in a row with objects but no pick
