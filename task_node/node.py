@@ -404,7 +404,10 @@ class TaskNode(Node):
     # --- CellIo: perception -----------------------------------------------------------------
     def request_detection(self, not_before_s: float, bin_name: str = "source") -> str:
         header = Header()
-        header.stamp, header.frame_id = seconds_to_time(not_before_s), bin_name
+        # The stamp is the request's id and the oldest frame allowed: a few microseconds more
+        # keep two requests made in the same joint-state period apart.
+        header.stamp = seconds_to_time(not_before_s + (next(self._counter) % 1000) * 1e-6)
+        header.frame_id = bin_name
         self._detect_pub.publish(header)
         return stamp_key(header.stamp)
 

@@ -222,7 +222,6 @@ class BinTransferProgram:
         self._execute_replanning(
             None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
             "to source", first)
-        self._placement_pending = (None, self._sense(io.now_s(), "target"))  # how full it is
         detection_key = self._sense(io.now_s())
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
         attempts_by_object: dict[str, int] = {}
