@@ -59,7 +59,7 @@ REST_VELOCITY_RAD_S = 0.02  # below the driver's 0.05 rad/s start tolerance
 SUCTION_DEADLINE_S = 15.0  # sim time for the gripper service to answer, all calls together
 SETTLED_RAD = 0.006  # within the driver's 0.01 rad start tolerance, with room
 SETTLE_WAIT_S = 0.5
-STORE_HORIZON_S = 30.0  # perception results nobody claimed are dropped this much later (sim)
+STORE_HORIZON_S = 30.0  # planner and perception answers nobody claimed are dropped after [sim s]
 
 PARAMETERS = (
     ParameterSpec("cell_description", "", "path of the cell description YAML; '' = default"),
@@ -312,6 +312,12 @@ class TaskNode(Node):
             return Plan(True, str(error))
         with self._condition:
             entry = self._plans.pop(key)
+            # Answers never read (a fallback not needed, a lift planned again, someone else's
+            # request) are dropped once they are old, so the store stays small.
+            horizon_s = self.now_s() - STORE_HORIZON_S
+            for old in [k for k, e in self._plans.items()
+                        if e.get("requested_s", 0.0) < horizon_s]:
+                del self._plans[old]
         status = entry["status"]
         times = {"requested_s": entry.get("requested_s", 0.0),
                  "answered_s": entry.get("answered_s", 0.0)}

@@ -5,12 +5,14 @@ No rclpy here: the program runs on its own thread and talks to the cell through 
 
     SENSE ─> PLAN_DESCEND ─> DESCEND (suction on) ─> GRASP? ──no──> RETREAT ─> SENSE
                                                        │yes
-    RETURN <─ RELEASE (suction off) <─ TRANSFER <─ LIFT
+    RETURN <─ RAISE <─ RELEASE (suction off) <─ PLACE <─ TRANSFER <─ LIFT
 
-Async mode (the warehouse pipeline's overlap): the transfer and return motions are requested
-while the arm descends; once the arm carrying object k is well out of the source camera's view
-(a share of the way through the transfer), the source bin is sensed and object k+1's descend is
-planned from the above-source configuration, so both are ready when the arm comes back.
+Async mode (the warehouse pipeline's overlap): the transfer, placing and return motions are
+requested while the arm descends; once the arm carrying object k is well out of the source
+camera's view (most of the way through the transfer), the source bin is sensed and object
+k+1's descend is planned from the above-source configuration, so both are ready when the arm
+comes back. The target camera's look after each placement is read a cycle later: it verifies
+that placement and says where the next object goes.
 Sequential mode (the baseline): sense, then plan, then move, nothing ahead. Everything else is
 the same. Every pick records when the arm moved and when it waited, and for what.
 """
@@ -83,7 +85,7 @@ class TaskSettings:
     max_attempts_per_object: int = 3
     empty_detections_to_stop: int = 2
     unpickable_detections_to_stop: int = 3  # looks in a row with objects but no pick
-    motion_retries: int = 2  # a lift that did not run is planned again from where the arm is
+    motion_retries: int = 2  # a refused or late move is planned again from where the arm is
     max_detection_errors: int = 3  # perception errors in a row before the task gives up
     time_limit_s: float = 900.0  # scene time limit [s of sim time]
     plan_timeout_s: float = 10.0
@@ -294,15 +296,13 @@ class BinTransferProgram:
                 self._close(record)
                 detection_key = self._sense(io.now_s())
                 continue
-            pick_tool = pick["contact"]
-            held = "box:{:.3f},{:.3f},{:.3f}".format(*held_box_in_tool(seen, pick_tool)) \
-                if seen else "envelope"
+            box = held_box_in_tool(seen, pick["contact"]) if seen else (
+                settings.largest_extent_m, settings.largest_extent_m, settings.largest_extent_m)
+            held = "box:{:.3f},{:.3f},{:.3f}".format(*box) if seen else "envelope"
             # Ahead of time in both modes: these do not depend on what the cameras see.
             lift_key = io.plan_cartesian(descend.final_q,
                                          [pick["pre"], io.tool_pose(above_source)],
                                          f"held={held};start=planned")
-            box = held_box_in_tool(seen, pick_tool) if seen else (
-                settings.largest_extent_m, settings.largest_extent_m, settings.largest_extent_m)
             self._check_placement(wait=False)  # the target's latest heights, if they are in
             place_radius_m = 0.5 * float(np.hypot(box[0], box[1]))
             slot, pile_z_m = self._place_slot(named, place_radius_m)
@@ -425,15 +425,12 @@ class BinTransferProgram:
         self._placement_pending = None
         seen = self.io.wait_detection(key, self.settings.detect_timeout_s)
         if seen.result == "error":
-            if record is not None:
-                record.placement = f"not checked: {seen.reason}"
+            record.placement = f"not checked: {seen.reason}"
             return
         before_px, before_heights = self._target_occupied_px, self._target_heights
         self._target_occupied_px = seen.occupied_px
         if seen.heights is not None:
             self._target_heights = seen.heights
-        if record is None:  # the look before the first placement
-            return
         # Where it was let go the pile rose, or the bin shows more of something than before.
         rose = False
         if seen.heights is not None and before_heights is not None and self._placed_at:
@@ -463,8 +460,7 @@ class BinTransferProgram:
         io = self.io
         started = io.now_s()
         io.start(back)
-        detection = io.wait_detection(detection_key, self.settings.detect_timeout_s)
-        self.sensing_intervals.append((detection.requested_s, detection.answered_s or io.now_s()))
+        detection = self._wait_detection(detection_key, None)  # the arm moves meanwhile
         ahead = None
         if detection.result == "ok":
             choice = self._choose(detection, attempts_by_object)
