@@ -12,7 +12,7 @@ from glob import glob
 from setuptools import find_packages, setup
 
 PACKAGE = "pick_place_cell"
-NODES = ("sim_bridge_node", "perception_node", "planner_node", "task_node")
+NODES = ("sim_bridge_node", "perception_node", "planner_node", "task_node", "mock_driver_node")
 
 
 def tree(directory):
@@ -45,6 +45,6 @@ setup(
     license="BSD-3-Clause",
     tests_require=["pytest"],
     entry_points={
-        "console_scripts": [f"{node} = {node}.node:main" for node in NODES],
+        "console_scripts": [f"{node} = cell_core.node_entry:{node}" for node in NODES],
     },
 )

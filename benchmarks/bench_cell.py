@@ -22,7 +22,8 @@ import threading
 import time
 from types import SimpleNamespace
 
-from cell_launcher.demo import NODES, ObjectEvents, params_file, summarize
+from cell_core.node_graph import read_node_graph
+from cell_launcher.demo import ObjectEvents, parse_param_overrides, summarize
 from cell_launcher.processes import REPO_ROOT, NodeProcesses
 from cell_launcher.timeline import write_timeline
 
@@ -35,6 +36,42 @@ FIGURES = ("objects_total", "objects_transferred", "objects_lost", "attempts",
 
 class BenchError(RuntimeError):
     pass
+
+
+class NodeExited(BenchError):
+    def __init__(self, names: list[str], output: str):
+        self.names = names
+        super().__init__(f"{', '.join(names)} exited: {output[-1500:]}")
+
+
+def output_dir(out: str | None, prefix: str) -> str:
+    """``out``, or ``runs/<prefix>-<time>``; created."""
+    out = out or os.path.join(REPO_ROOT, "runs", time.strftime(f"{prefix}-%Y%m%d-%H%M%S"))
+    os.makedirs(out, exist_ok=True)
+    return out
+
+
+def bench_domain_id() -> int:
+    return int(os.environ.get("ROS_DOMAIN_ID", random.SystemRandom().randint(101, 200)))
+
+
+def cell_parameters(sim_bridge: dict, time_limit_s: float, overrides: dict) -> dict:
+    """The nodes' parameters for scenes run back to back: bins at their nominal poses (one
+    motion library), the task node started by ``task/start``; ``-p`` overrides last."""
+    parameters = {
+        "sim_bridge_node": {**sim_bridge, "randomize_bins": False},
+        "task_node": {"autostart": False, "time_limit_s": time_limit_s},
+    }
+    for node_name, values in overrides.items():
+        parameters.setdefault(node_name, {}).update(values)
+    return parameters
+
+
+def check_alive(nodes: dict) -> None:
+    """NodeExited, with the first dead node's output, when any node has exited."""
+    dead = [n for n, p in nodes.items() if not p.alive()]
+    if dead:
+        raise NodeExited(dead, nodes[dead[0]].output())
 
 
 class CellClient:
@@ -139,6 +176,12 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
     result = summarize(report, dict(cell.summary), SimpleNamespace(seed=seed, mode=mode), wall_s,
                        sim_s=report["end_s"] - report.get("start_s", report["end_s"]))
     result["object_events"] = cell.events.since(report.get("start_s", 0.0))
+    # What injected faults would show: drops in transit, and detections from frames older
+    # than their request (the task node refuses those; there should be none to refuse).
+    result["dropped"] = sum(1 for p in report.get("picks", []) if p.get("result") == "dropped")
+    result["stale_detections"] = sum(
+        1 for requested_s, image_s, _ in report.get("detections", [])
+        if image_s is not None and image_s < requested_s - 1e-6)
     return result
 
 
@@ -158,6 +201,8 @@ def aggregate(runs: list[dict], mode: str) -> dict:
         "transferred_fraction": transferred / total if total else None,
         "objects_lost": sum(r["objects_lost"] for r in chosen),
         "runs_with_lost_objects": sum(1 for r in chosen if r["objects_lost"]),
+        "dropped": sum(r.get("dropped", 0) for r in chosen),
+        "stale_detections": sum(r.get("stale_detections", 0) for r in chosen),
         **{f"{key}_mean": _mean([r[key] for r in chosen]) for key in MEANS},
     }
 
@@ -173,7 +218,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--out", default=None, help="logs and timeline (default runs/bench-<time>)"
     )
+    parser.add_argument("-p", "--param", action="append", default=[], metavar="NODE.NAME:=VALUE",
+                        help="set a node parameter for every run, e.g. injected faults: "
+                        "sim_bridge_node.slip_probability:=0.1 (repeatable)")
     args = parser.parse_args(argv)
+    graph = read_node_graph()
+    overrides = parse_param_overrides(args.param, {launch.node for launch in graph})
     seeds = [int(s) for s in args.seeds.split(",")]
     modes = args.modes.split(",")
     for mode in modes:
@@ -186,36 +236,20 @@ def main(argv=None) -> int:
     from rich.table import Table
 
     console = Console()
-    out = args.out or os.path.join(REPO_ROOT, "runs", time.strftime("bench-%Y%m%d-%H%M%S"))
-    os.makedirs(out, exist_ok=True)
-    domain_id = int(os.environ.get("ROS_DOMAIN_ID", random.SystemRandom().randint(101, 200)))
+    out = output_dir(args.out, "bench")
+    domain_id = bench_domain_id()
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
     runs: list[dict] = []
     try:
         with NodeProcesses(domain_id, log_dir=out) as processes:
-            parameters = {
-                "sim_bridge_node": {
-                    "seed": seeds[0],
-                    "object_count": args.objects,
-                    "real_time_factor": args.rtf,
-                    "randomize_bins": False,
-                },
-                "task_node": {"autostart": False, "time_limit_s": args.time_limit},
-            }
-            nodes = {
-                name: processes.start_node(
-                    name, params_files=[params_file(name)], parameters=parameters.get(name, {})
-                )
-                for name in NODES
-            }
+            sim_bridge = {"seed": seeds[0], "object_count": args.objects,
+                          "real_time_factor": args.rtf}
+            nodes = processes.start_graph(
+                graph, cell_parameters(sim_bridge, args.time_limit, overrides))
 
             def alive():
-                dead = [n for n, p in nodes.items() if not p.alive()]
-                if dead:
-                    raise BenchError(
-                        f"{', '.join(dead)} exited: {nodes[dead[0]].output()[-1500:]}"
-                    )
+                check_alive(nodes)
 
             cell = CellClient(context)
             number = 0
@@ -275,6 +309,7 @@ def main(argv=None) -> int:
         "seeds": args.seeds,
         "objects": args.objects,
         "real_time_factor": args.rtf,
+        "parameters": overrides,
         "per_mode": {mode: aggregate(runs, mode) for mode in modes},
         "runs": [
             {k: v for k, v in r.items() if k not in ("picks", "motion", "sensing", "planning")}

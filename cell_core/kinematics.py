@@ -108,6 +108,12 @@ class ArmKinematics:
             pose = rotated
         return joint_frames, pose @ self._tip_offset
 
+    def chain_points_world(self, positions_rad) -> np.ndarray:
+        """(dof + 2, 3): the base, each movable joint's origin and the tool point [m, world]."""
+        joint_frames, tool = self._frames(np.asarray(positions_rad, dtype=float))
+        return np.array([self._base_pose_world[:3, 3], *(f[:3, 3] for f in joint_frames),
+                         tool[:3, 3]])
+
     def tool_pose_world(self, positions_rad) -> np.ndarray:
         """T_world_tool (4, 4) at the joint positions [rad]."""
         return self._frames(np.asarray(positions_rad, dtype=float))[1]

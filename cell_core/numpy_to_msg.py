@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
-from diagnostic_msgs.msg import KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, Quaternion
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -91,6 +91,16 @@ def camera_info_msg(stamp_s: float, frame_id: str, width: int, height: int,
     projection = np.zeros((3, 4))
     projection[:, :3] = camera_matrix
     msg.p = [float(v) for v in projection.ravel()]
+    return msg
+
+
+def controller_status_msg(name: str, hardware_id: str, status) -> DiagnosticStatus:
+    """cell_core.arm_controller.controller_status()'s (level, message, values) as a message."""
+    level, message, values = status
+    msg = DiagnosticStatus(level={"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
+                                  "error": DiagnosticStatus.ERROR}[level],
+                           name=name, hardware_id=hardware_id, message=message)
+    msg.values = key_values(values)
     return msg
 
 

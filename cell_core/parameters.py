@@ -50,8 +50,16 @@ class ParameterSpec:
         return value
 
 
-def read_parameters(node, specs: tuple[ParameterSpec, ...]) -> dict:
-    """Declare ``specs`` on ``node`` (dynamic typing, so a wrong type gets our message)."""
+def read_parameters(node, specs: tuple[ParameterSpec, ...], argv=None) -> dict:
+    """Declare ``specs`` on ``node`` (dynamic typing, so a wrong type gets our message), after
+    checking the node's parameter files and overrides on the command line against them (a
+    misspelt key would otherwise be ignored)."""
+    import sys
+
+    from cell_core.parameter_sources import check_against_specs
+
+    check_against_specs(node.get_name(), node.get_fully_qualified_name(), specs,
+                        sys.argv if argv is None else argv)
     values = {}
     for spec in specs:
         descriptor = ParameterDescriptor(description=spec.description, dynamic_typing=True)

@@ -18,17 +18,28 @@ import signal
 import threading
 import time
 
-from cell_launcher.processes import REPO_ROOT, NodeProcesses
+from cell_core.node_graph import read_node_graph
+from cell_launcher.processes import (
+    REPO_ROOT,
+    NodeProcesses,
+    live_view_command,
+    recorder_command,
+)
+from cell_launcher.supervisor import Supervisor
 from cell_launcher.timeline import write_timeline
 
-NODES = ("sim_bridge_node", "planner_node", "perception_node", "task_node")
 # The ideal cycle: the planner's time-optimal durations of one pick's motions plus the suction
 # dwell, vacuum build-up at contact and its release (about 0.1 s each on a real ejector).
 SUCTION_DWELL_S = 0.2
 
 
-def params_file(node: str) -> str:
-    return os.path.join(REPO_ROOT, "config", f"{node}.yaml")
+def demo_overrides(args) -> dict:
+    """What ./cell demo's options set on top of the node graph (config/cell_nodes.yaml)."""
+    return {
+        "sim_bridge_node": {"seed": args.seed, "object_count": args.objects,
+                            "real_time_factor": args.rtf},
+        "task_node": {"mode": args.mode},
+    }
 
 
 def summarize(report: dict, summary: dict, args, wall_s: float, sim_s: float | None = None
@@ -84,17 +95,25 @@ class ObjectEvents:
     def __init__(self):
         self.events: list[tuple[float, str, str, str]] = []
         self._last: dict[str, str] = {}
+        self._paths: dict[str, list[str]] = {}  # this scene's objects: locations in order
 
     def update(self, summary: dict) -> None:
         if summary.get("seed") != self._last.get("seed"):
             self._last = {"seed": summary.get("seed")}  # a new scene: new objects
+            self._paths = {}
         for key, value in summary.items():
             if key.startswith("object_") and self._last.get(key) != value:
+                where = value.split(" ", 1)[1]
                 if key in self._last:
                     model, before = self._last[key].split(" ", 1)
                     self.events.append((float(summary["sim_time_s"]), f"{key} {model}",
-                                        before, value.split(" ", 1)[1]))
+                                        before, where))
                 self._last[key] = value
+                self._paths.setdefault(key, []).append(where)
+
+    def paths(self) -> dict[str, list[str]]:
+        """Per object of the current scene (``object_<id>``), every location it was in."""
+        return {key: list(path) for key, path in self._paths.items()}
 
     def since(self, time_s: float) -> list:
         return [e for e in self.events if e[0] >= time_s]
@@ -110,7 +129,7 @@ def _union_length(intervals, low: float, high: float) -> float:
     return total
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="./cell demo", description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--objects", type=int, default=-1, help="-1: the default mix")
@@ -118,7 +137,33 @@ def main(argv=None) -> int:
     parser.add_argument("--mode", choices=("async", "sequential"), default="async")
     parser.add_argument("--out", default=None, help="output directory (default runs/<time>)")
     parser.add_argument("--timeout", type=float, default=3600.0, help="wall seconds at most")
-    args = parser.parse_args(argv)
+    parser.add_argument("--record", action="store_true",
+                        help="record every topic to OUT/cell.mcap (rosbag2's MCAP format)")
+    parser.add_argument("--record-image-rate-hz", type=float, default=2.0,
+                        help="camera images kept per topic and wall second when recording")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="serve a live Foxglove view on ws://127.0.0.1:PORT")
+    parser.add_argument("--foxglove-port", type=int, default=8765)
+    parser.add_argument("-p", "--param", action="append", default=[], metavar="NODE.NAME:=VALUE",
+                        help="set a node parameter on top of config/cell_nodes.yaml (repeatable)")
+    return parser
+
+
+def parse_param_overrides(texts, node_names) -> dict:
+    """``planner_node.library_grid_points:=1`` to {node: {name: "1"}}; a bad one names itself."""
+    overrides: dict = {}
+    for text in texts:
+        target, separator, value = text.partition(":=")
+        node, dot, name = target.partition(".")
+        if not separator or not dot or not name or node not in node_names:
+            raise SystemExit(f"--param '{text}' is not NODE.NAME:=VALUE with NODE one of "
+                             f"{sorted(node_names)}")
+        overrides.setdefault(node, {})[name] = value
+    return overrides
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.context import Context
@@ -144,15 +189,28 @@ def main(argv=None) -> int:
     status = 0
     try:
         with NodeProcesses(domain_id, log_dir=out) as processes:
-            node_parameters = {
-                "sim_bridge_node": {"seed": args.seed, "object_count": args.objects,
-                                    "real_time_factor": args.rtf},
-                "planner_node": {"bins_from_perception": True},
-                "task_node": {"mode": args.mode},
-            }
-            nodes = {name: processes.start_node(name, params_files=[params_file(name)],
-                                                parameters=node_parameters.get(name, {}))
-                     for name in NODES}
+            graph = read_node_graph()
+            overrides = demo_overrides(args)
+            # A sim bridge respawned after a crash resumes this run's world, not a new scene
+            # (sim_bridge_node/world_state.py); a new run starts from its own scene.
+            state_file = os.path.join(out, "sim_state.json")
+            if os.path.exists(state_file):
+                os.remove(state_file)
+            overrides["sim_bridge_node"]["state_file"] = state_file
+            for node_name, values in parse_param_overrides(
+                    args.param, {launch.node for launch in graph}).items():
+                overrides.setdefault(node_name, {}).update(values)
+            helpers = {}  # recording and live view: they only listen
+            if args.record:  # first, so it hears the latched and first messages
+                helpers["cell_recorder"] = processes.start("cell_recorder", recorder_command(
+                    os.path.join(out, "cell.mcap"), args.record_image_rate_hz))
+            if args.foxglove:
+                helpers["cell_live_view"] = processes.start(
+                    "cell_live_view", live_view_command(args.foxglove_port))
+                console.print(f"Foxglove: open ws://127.0.0.1:{args.foxglove_port}")
+            nodes = processes.start_graph(graph, overrides)
+            supervisor = Supervisor(processes, nodes, graph)  # keeps `nodes` current
+            launches = {launch.node: launch for launch in graph}
             node = rclpy.create_node("cell_demo", context=context)
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -183,9 +241,27 @@ def main(argv=None) -> int:
                                         phase="starting nodes", count="")
                 while not stop["requested"] and "report" not in got:
                     executor.spin_once(timeout_sec=0.1)
-                    dead = [n for n, p in nodes.items() if not p.alive()]
+                    for name in [n for n, p in helpers.items() if not p.alive()]:
+                        # A recorder or viewer that fails does not stop the cell.
+                        console.print(f"[yellow]{name} exited; the cell goes on without it:"
+                                      f"[/yellow]\n{helpers.pop(name).output()[-1500:]}")
+                    seen_events = len(supervisor.events)
+                    dead = supervisor.check()
+                    for event in supervisor.events[seen_events:]:
+                        launch = launches[event.node]
+                        if event.what == "exited":
+                            console.print(
+                                f"[yellow]{event.node} exited (status {event.exit_code})"
+                                + ("" if event.node in dead else
+                                   f"; respawning it in {launch.respawn_delay_s:.1f} s")
+                                + "[/yellow]")
+                        else:
+                            console.print(f"[yellow]{event.node} respawned (respawn "
+                                          f"{supervisor.respawns[event.node]} of at most "
+                                          f"{launch.respawn_max_retries})[/yellow]")
                     if dead:
-                        console.print(f"[red]{', '.join(dead)} exited; stopping the cell[/red]")
+                        console.print(f"[red]{', '.join(dead)} exited and is not respawned "
+                                      "again; stopping the cell[/red]")
                         for name in dead:
                             console.print(nodes[name].output()[-1500:])
                         status = 1

@@ -12,3 +12,4 @@ planner_node:
     bins_from_perception: false  # plan with perception/bins (the demo sets true)
     bins_wait_s: 60.0            # wait this long for them, then use the nominal poses [s]
     pairing_timeout_s: 1.0       # how long half a Cartesian request waits for the other [s]
+    fault_failure_rate: 0.0      # fault injection: share of requests answered with a failure

@@ -35,6 +35,9 @@ DEFAULT_FITTING = FitSettings()
 NEAR_BIN = SegmentationSettings(wall_margin_m=-0.03, floor_margin_m=-0.03)
 ABOVE_FLOOR = SegmentationSettings(wall_margin_m=0.01, floor_margin_m=0.015)
 MAX_OVERLAP = 0.25  # share of one fit's volume inside another beyond which they are one object
+EXPLAINED_M = 0.004  # a face point this close to a fit's surface is explained by it
+EXPLAINS_MORE = 1.15  # a later fit replaces an overlapping one only when clearly better
+SIZE_ERROR_MARGIN_M = 0.002
 EMPTY_BIN_PX = 60  # fewer pixels than this above the floor: nothing in the bin
 
 
@@ -121,7 +124,7 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
         fit = fit_lying_cylinder(region, points, rgb, models, view, fitting)
         if fit is not None:
             detection.objects.append(fit)
-    detection.objects = _unique_objects(detection.objects)
+    detection.objects = unique_objects(detection.objects)
     for fit in detection.objects:
         reason = _unreachable(cell, estimate, fit)
         if not reason and not fit.confident:
@@ -164,26 +167,53 @@ def volume_samples(model, pose: np.ndarray, count: int = 6) -> np.ndarray:
     return grid @ pose[:3, :3].T + pose[:3, 3]
 
 
-def contains(model, pose: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+def signed_distance_m(model, pose: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+    """(N,) signed distance [m] of world points from the posed model's surface: negative
+    inside, positive outside."""
     local = (points_world - pose[:3, 3]) @ pose[:3, :3]
     half = np.array(model.size_m) / 2
     if model.shape == "cylinder":
-        return (np.hypot(local[:, 0], local[:, 1]) <= model.radius_m) & \
-            (np.abs(local[:, 2]) <= half[2])
-    return np.all(np.abs(local) <= half, axis=1)
+        q = np.stack([np.hypot(local[:, 0], local[:, 1]) - model.radius_m,
+                      np.abs(local[:, 2]) - half[2]], axis=1)
+    else:
+        q = np.abs(local) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
 
 
-def _unique_objects(fits: list[ObjectFit]) -> list[ObjectFit]:
+def contains(model, pose: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+    return signed_distance_m(model, pose, points_world) <= 0.0
+
+
+def _explained(fit: ObjectFit, faces) -> int:
+    """How many points of these faces lie on the fit's surface."""
+    return sum(int(np.sum(np.abs(signed_distance_m(fit.model, fit.pose_world,
+                                                   face.points_world)) < EXPLAINED_M))
+               for face in faces)
+
+
+def unique_objects(fits: list[ObjectFit]) -> list[ObjectFit]:
     """Solid objects do not overlap: of fits whose volumes overlap by more than a quarter
-    (two faces of one object, seen as two), keep the better one (confirmed first, then the
-    larger face, then ICP fitness)."""
+    (two faces of one object, seen as two), keep one: confirmed first, then the one whose
+    surface explains more of both faces (a box seen on two faces: the wrong pose from one
+    face leaves the other floating) or, explaining as much, the one that needs less of the
+    object hidden (the smaller size error), then the larger face, then ICP fitness."""
     kept: list[ObjectFit] = []
     order = sorted(fits, key=lambda f: (not f.confident, -len(f.face.pixels), -f.fitness))
     for fit in order:
         samples = volume_samples(fit.model, fit.pose_world)
-        if all(np.mean(contains(k.model, k.pose_world, samples)) <= MAX_OVERLAP
-               for k in kept):
+        clashes = [i for i, k in enumerate(kept)
+                   if np.mean(contains(k.model, k.pose_world, samples)) > MAX_OVERLAP]
+        if not clashes:
             kept.append(fit)
+        elif len(clashes) == 1 and kept[clashes[0]].confident == fit.confident:
+            rival = kept[clashes[0]]
+            faces = (rival.face, fit.face)
+            mine, theirs = _explained(fit, faces), _explained(rival, faces)
+            # As much explained, with less of the object hidden: that one.
+            if mine > EXPLAINS_MORE * theirs or (
+                    mine >= theirs / EXPLAINS_MORE
+                    and fit.size_error_m < rival.size_error_m - SIZE_ERROR_MARGIN_M):
+                kept[clashes[0]] = fit
     return kept
 
 

@@ -9,6 +9,10 @@ from cell_core.description import BinDescription, BinPose
 from cell_core.height_grid import HeightGrid
 from cell_core.poses import invert, transform_points
 
+# Points this close to an inner wall are the wall: its inner face, seen obliquely, stands up to
+# the rim there, and the edge cells read as full to the rim with nothing in them.
+WALL_FACE_MARGIN_M = 0.015
+
 
 def height_grid(points_world: np.ndarray, bin_pose: BinPose, description: BinDescription,
                 cell_m: float = 0.04) -> HeightGrid:
@@ -22,7 +26,8 @@ def height_grid(points_world: np.ndarray, bin_pose: BinPose, description: BinDes
     # The grid spans rows x cols cells centred on the bin (a little wider than it).
     row = np.floor(local[:, 0] / cell_m + rows / 2).astype(int)
     col = np.floor(local[:, 1] / cell_m + cols / 2).astype(int)
-    inside = ((np.abs(local[:, 0]) < length / 2) & (np.abs(local[:, 1]) < width / 2)
+    inside = ((np.abs(local[:, 0]) < length / 2 - WALL_FACE_MARGIN_M)
+              & (np.abs(local[:, 1]) < width / 2 - WALL_FACE_MARGIN_M)
               & (local[:, 2] > floor_z - 0.01) & (local[:, 2] < floor_z + height + 0.3))
     top = np.full((rows, cols), -np.inf)
     np.maximum.at(top, (row[inside], col[inside]), local[inside, 2])

@@ -46,6 +46,13 @@ ICP_BOX_MARGIN_M = 0.005  # scene points this far outside the posed box still ta
 ICP_MODEL_SPACING_M = 0.006  # the model surface ICP registers to (a KD-tree per call)
 GOOD_ENOUGH = (0.85, 0.02)  # support, violation: stop trying further candidates
 MIN_VIEW_COSINE = 0.3  # surface seen at more than ~73 deg from its normal is not judged
+PIN_SLACK_M = 0.002  # ICP may move a measured face centre this far, no farther
+# Of a side with a hidden end, at least this much must be seen: a box's side; a disc's (a
+# strip of a lying can's side passes for a disc 40 % seen; cut discs have disc_centre).
+MIN_SEEN_SHARE = {"box": 0.4, "cylinder": 0.5}
+DISC_TOLERANCE_M = 0.003  # hull points this close to a disc's rim lie on it
+DISC_MIN_ARC_DEG = 150.0  # of the rim the outline must follow to place a cut disc
+DISC_MAX_TILT_DEG = 60.0  # cut discs are placed on faces turned up at least this much
 AMBIGUITY_MARGIN = 0.1  # a runner-up this close in score, placed elsewhere: ambiguous
 SLIDE_MIN_GAIN = 0.03  # support - 3 violation a slide must gain to move the pose
 
@@ -226,26 +233,29 @@ def occluded_sides(rect: FaceRectangle, view: CameraView, beyond_m: float = 0.00
     return result
 
 
-def _axis_match(observed_m: float, model_m: float, plus: bool, minus: bool, tolerance_m: float):
-    """(error, centre shift along the axis) when the model side fits what is seen, else None.
-    An occluded side may hide part of the face, so the face may be longer there."""
+def _axis_match(observed_m: float, model_m: float, plus: bool, minus: bool, tolerance_m: float,
+                min_seen_share: float = MIN_SEEN_SHARE["box"]):
+    """(error, centre shift along the axis, pinned) when the model side fits what is seen,
+    else None. An occluded side may hide part of the face, so the face may be longer there.
+    ``pinned``: the whole side is seen, so the centre of what is seen is the face's centre
+    along this axis (a measurement, which ICP must not move)."""
     error = abs(observed_m - model_m)
     if not plus and not minus or error <= tolerance_m / 2:
-        return (error, 0.0) if error <= tolerance_m else None
-    if observed_m > model_m + tolerance_m or observed_m < 0.5 * model_m:
+        return (error, 0.0, True) if error <= tolerance_m else None
+    if observed_m > model_m + tolerance_m or observed_m < min_seen_share * model_m:
         return None
     # A hidden part: plausible, but the less has to be hidden, the better.
     hidden_error = max(observed_m - model_m, 0.0) + 0.25 * max(model_m - observed_m, 0.0)
     if plus and minus:
-        return hidden_error, 0.0  # both ends hidden: centred on what is seen
+        return hidden_error, 0.0, False  # both ends hidden: centred on what is seen
     shift = (model_m - observed_m) / 2
-    return hidden_error, (shift if plus else -shift)
+    return hidden_error, (shift if plus else -shift), False
 
 
 def match_face(rect: FaceRectangle, occluded: dict[str, bool], model: ObjectModel,
                settings: FitSettings) -> list[tuple]:
-    """Every (error, face axis, axis along u, axis along v, shift_u, shift_v) of the model's
-    faces that fits what is seen."""
+    """Every (error, face axis, axis along u, axis along v, shift_u, shift_v, pinned_u,
+    pinned_v) of the model's faces that fits what is seen (``_axis_match``)."""
     matches = []
     whole = not any(occluded.values())
     if whole and model.shape == "cylinder" and rect.fill > settings.max_disc_fill:
@@ -255,16 +265,68 @@ def match_face(rect: FaceRectangle, occluded: dict[str, bool], model: ObjectMode
     for long_m, short_m, k, i, j in _candidate_faces(model):
         for (along_u, size_u), (along_v, size_v) in (((i, long_m), (j, short_m)),
                                                      ((j, short_m), (i, long_m))):
+            share = MIN_SEEN_SHARE[model.shape]
             mu = _axis_match(rect.long_m, size_u, occluded["+u"], occluded["-u"],
-                             settings.size_tolerance_m)
+                             settings.size_tolerance_m, share)
             mv = _axis_match(rect.short_m, size_v, occluded["+v"], occluded["-v"],
-                             settings.size_tolerance_m)
+                             settings.size_tolerance_m, share)
             if mu is None or mv is None:
                 continue
             if rect.long_m * rect.short_m < settings.min_visible_area * size_u * size_v:
                 continue
-            matches.append((mu[0] + mv[0], k, along_u, along_v, mu[1], mv[1]))
+            matches.append((mu[0] + mv[0], k, along_u, along_v, mu[1], mv[1], mu[2], mv[2]))
     return matches
+
+
+def disc_centre(face: Face, radius_m: float, tolerance_m: float = DISC_TOLERANCE_M,
+                min_arc_deg: float = DISC_MIN_ARC_DEG) -> tuple[np.ndarray, float] | None:
+    """(world centre, mean residual [m]) of a cylinder's end disc of known radius of which the
+    face shows only a part: where a tilted can's top meets its side without a color edge, the
+    rim strip goes to neither, so a chord of the disc is cut off and the face rectangle is too
+    short for the disc. The outline (the face's convex hull in its plane) still runs along the
+    rest of the rim: every pair of hull points gives the two circles of that radius through
+    them, and the circle most hull points lie on, that holds every face point and whose points
+    on it span at least ``min_arc_deg`` of the rim (a chord cut 2/3 of the way across leaves
+    about 150 deg), is the disc. None when no circle does."""
+    e1, e2 = plane_basis(face.normal_world)
+    relative = face.points_world - face.centroid_world
+    flat = np.stack([relative @ e1, relative @ e2], axis=1)
+    hull = cv2.convexHull(flat.astype(np.float32)).reshape(-1, 2).astype(float)
+    # What is left of a disc covers at least half of it (checked first: it is cheap).
+    if len(hull) < 6 or cv2.contourArea(hull.astype(np.float32)) < 0.5 * np.pi * radius_m**2:
+        return None
+    i, j = np.triu_indices(len(hull), k=1)
+    chord = hull[j] - hull[i]
+    length = np.linalg.norm(chord, axis=1)
+    usable = (length > 0.5 * radius_m) & (length < 2 * radius_m)
+    if not usable.any():
+        return None
+    middle = 0.5 * (hull[i] + hull[j])[usable]
+    chord, length = chord[usable], length[usable]
+    across = np.stack([-chord[:, 1], chord[:, 0]], axis=1) / length[:, None]
+    offset = np.sqrt(np.maximum(radius_m**2 - (length / 2) ** 2, 0.0))[:, None]
+    centres = np.concatenate([middle + offset * across, middle - offset * across])
+    residual = np.abs(np.linalg.norm(hull[None] - centres[:, None], axis=2) - radius_m)
+    on_rim = residual < tolerance_m
+    holds = np.max(np.linalg.norm(flat[None, ::7] - centres[:, None], axis=2), axis=1) \
+        < radius_m + tolerance_m
+    votes = np.where(holds, on_rim.sum(axis=1), 0)
+    best = int(np.argmax(votes))
+    if votes[best] < 5:
+        return None
+    centre, rim, cut = centres[best], hull[on_rim[best]], hull[~on_rim[best]]
+    # Bounded off the rim by one straight cut (a side strip of a lying cylinder, whose
+    # corners can lie on such a circle, is not).
+    if len(cut) >= 3:
+        spread = cut - cut.mean(axis=0)
+        if np.linalg.svd(spread, compute_uv=False)[-1] / np.sqrt(len(cut)) > tolerance_m:
+            return None
+    angles = np.sort(np.arctan2(rim[:, 1] - centre[1], rim[:, 0] - centre[0]))
+    gaps = np.diff(np.concatenate([angles, angles[:1] + 2 * np.pi]))
+    if 360.0 - np.degrees(gaps.max()) < min_arc_deg:
+        return None
+    world = face.centroid_world + centre[0] * e1 + centre[1] * e2
+    return world, float(residual[best, on_rim[best]].mean())
 
 
 def _initial_pose(rect: FaceRectangle, model: ObjectModel, face_axis, axis_u, axis_v,
@@ -300,15 +362,23 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
     for model in models:
         if np.linalg.norm(observed - chroma(model.color_rgb)) > settings.chroma_tolerance:
             continue
-        candidates += [(match, model) for match in match_face(rect, occluded, model, settings)]
+        matches = match_face(rect, occluded, model, settings)
+        if not matches and model.shape == "cylinder":
+            matches = _cut_disc_match(face, rect, model, grow, settings)
+        candidates += [(match, model) for match in matches]
     candidates.sort(key=lambda c: c[0][0])
     scored = []
-    for (error, k, axis_u, axis_v, shift_u, shift_v), model in \
+    for (error, k, axis_u, axis_v, shift_u, shift_v, pinned_u, pinned_v), model in \
             candidates[:settings.max_candidates]:
-        pose, _ = _initial_pose(rect, model, k, axis_u, axis_v, shift_u, shift_v)
+        pose, measured_centre = _initial_pose(rect, model, k, axis_u, axis_v, shift_u, shift_v)
         pose = _slide_to_fit(pose, rect, model, axis_u, axis_v, view)
         pose, fitness, rmse = _refine(pose, model, scene_points_world, view.pose_world[:3, 3],
                                       settings)
+        # Along a side seen whole, the face's centre is measured: ICP, pulled by neighbours'
+        # points near the object, does not move it there.
+        pinned_axes = [axis for axis, pinned in ((rect.long_axis_world, pinned_u),
+                                                 (rect.short_axis_world, pinned_v)) if pinned]
+        pose = pin_to_measured(pose, model, k, rect, measured_centre, pinned_axes)
         if fitness < settings.min_fitness or rmse > settings.max_icp_rmse_m:
             continue
         if lowest_z_m(model, pose) < settings.floor_z_m - settings.floor_tolerance_m:
@@ -336,6 +406,46 @@ def fit_face(face: Face, models, scene_points_world: np.ndarray, view: CameraVie
                                  normal, model.size_m[axis_u], model.size_m[axis_v])
     return ObjectFit(model, pose, face, refined_rect, k, fitness, rmse, error, support,
                      violation, ambiguous)
+
+
+def _cut_disc_match(face: Face, rect: FaceRectangle, model: ObjectModel, grow_m: float,
+                    settings: FitSettings) -> list[tuple]:
+    """match_face's tuple for a cylinder's end disc the face shows only part of (disc_centre),
+    ranked after every whole match; [] when the outline is not such a disc."""
+    if rect.long_m > 2 * model.radius_m + settings.size_tolerance_m:
+        return []
+    if rect.normal_world[2] < np.cos(np.radians(DISC_MAX_TILT_DEG)):
+        return []  # seen this steeply, a few pixels across: the circle is not determined
+    # The outline runs a pixel or so inside the rim, more on a tilted face (its pixels are
+    # longer in its plane): the nominal loss first, then more.
+    for lost_m in (grow_m / 2, grow_m, 1.5 * grow_m):
+        found = disc_centre(face, model.radius_m - lost_m)
+        if found is not None:
+            break
+    else:
+        return []
+    centre, residual_m = found
+    shift = centre - rect.centre_world
+    error = settings.size_tolerance_m + residual_m
+    return [(error, 2, 0, 1, float(shift @ rect.long_axis_world),
+             float(shift @ rect.short_axis_world), True, True)]
+
+
+def pin_to_measured(pose: np.ndarray, model: ObjectModel, face_axis: int,
+                    rect: FaceRectangle, measured_centre_world: np.ndarray,
+                    axes_world: list) -> np.ndarray:
+    """``pose`` moved in the face's plane so that its face centre lies within PIN_SLACK_M of
+    the measured centre along each of ``axes_world`` (ICP's finer correction is kept within
+    what the rectangle's pixels can tell; beyond, it was pulled away)."""
+    if not axes_world:
+        return pose
+    normal = pose[:3, face_axis] * np.sign(pose[:3, face_axis] @ rect.normal_world)
+    face_centre = pose[:3, 3] + normal * model.size_m[face_axis] / 2
+    moved = pose.copy()
+    for axis in axes_world:
+        off = float((measured_centre_world - face_centre) @ axis)
+        moved[:3, 3] += np.sign(off) * max(abs(off) - PIN_SLACK_M, 0.0) * axis
+    return moved
 
 
 def _slide_to_fit(pose: np.ndarray, rect: FaceRectangle, model: ObjectModel, axis_u: int,

@@ -14,13 +14,14 @@ from __future__ import annotations
 import queue
 import threading
 import time
+import traceback
 from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
@@ -42,6 +43,8 @@ from perception_node.config import PARAMETERS, PerceptionConfig
 from perception_node.detector import Detection, detect_bin_contents
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 IMAGE_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 PAIRING_QUEUE = 4  # unpaired color or depth images kept per camera
 
@@ -74,6 +77,7 @@ class PerceptionNode(Node):
         self._lock = threading.Lock()
         self._frames: dict[str, Frame] = {}  # camera -> latest complete pair
         self._last_bins: dict = {}  # camera -> its last measured BinEstimate (worker thread)
+        self._bin_markers: dict[str, Marker] = {}  # bin -> its last published marker (worker)
         self._partial: dict[str, dict[float, Frame]] = {}  # camera -> stamp -> half a pair
         self._info: dict[str, tuple] = {}  # camera -> (K, width, height)
         self._pending: list[Request] = []
@@ -89,7 +93,7 @@ class PerceptionNode(Node):
         self.create_subscription(Header, "perception/detect", self._on_request, RELIABLE_10)
         self._picks_pub = self.create_publisher(PoseArray, "perception/picks", RELIABLE_10)
         self._objects_pub = self.create_publisher(MarkerArray, "perception/objects", RELIABLE_10)
-        self._bins_pub = self.create_publisher(MarkerArray, "perception/bins", RELIABLE_10)
+        self._bins_pub = self.create_publisher(MarkerArray, "perception/bins", LATCHED)
         self._status_pub = self.create_publisher(DiagnosticStatus, "perception/status",
                                                  RELIABLE_10)
         self._annotated_pub = self.create_publisher(Image, "perception/annotated", IMAGE_QOS)
@@ -207,6 +211,15 @@ class PerceptionNode(Node):
             self._publish_status(request.key, request.header, "error", str(error),
                                  frame.stamp_s)
             return
+        except Exception as error:  # noqa: BLE001 - odd data must not end the worker
+            # A bug, not bad input (that is a CellError): said with its traceback, answered
+            # as an error, and the next request is served.
+            self.get_logger().error(f"request {request.key}: detection failed:\n"
+                                    f"{traceback.format_exc()}")
+            self._publish_status(request.key, request.header, "error",
+                                 f"internal error: {type(error).__name__}: {error}",
+                                 frame.stamp_s)
+            return
         latency_ms = 1000 * (time.perf_counter() - started)
         self._publish_detection(request, frame, detection, k, latency_ms)
 
@@ -223,10 +236,18 @@ class PerceptionNode(Node):
             objects.markers.append(_object_marker(fit, index, stamp, world))
         for index, pick in enumerate(detection.picks):
             objects.markers.append(_pick_marker(pick, index, stamp, world))
+        # Every bin measured so far, this detection's first, each with the stamp of its own
+        # frame; latched, so a planner that starts (or restarts) later plans with them at once.
+        order = list(self.cell.bins)
+        for name, estimate in detection.bins.items():
+            marker = _bin_marker(name, estimate, self.cell.bins[name], order.index(name),
+                                 stamp, world)
+            if not _bin_moved(self._bin_markers.get(name), marker):
+                continue  # the same bin, measured again: its pose stays what planners use
+            self._bin_markers[name] = marker
         bins = MarkerArray()
-        for index, (name, estimate) in enumerate(detection.bins.items()):
-            bins.markers.append(_bin_marker(name, estimate, self.cell.bins[name], index, stamp,
-                                            world))
+        bins.markers = [self._bin_markers[n] for n in detection.bins] + [
+            m for n, m in self._bin_markers.items() if n not in detection.bins]
         self._picks_pub.publish(picks)
         self._objects_pub.publish(objects)
         self._bins_pub.publish(bins)
@@ -269,6 +290,28 @@ class PerceptionNode(Node):
     def close(self) -> None:
         self._stop.set()
         self._worker.join(timeout=5.0)
+
+
+# A bin measured this far off its published pose has moved. Above the rim fit's own spread:
+# over 20 scenes its error reached 2.3 mm and 0.58 deg (./cell bench perception), and at 5 mm /
+# 0.5 deg two looks of one bin were taken for a move, so a respawned planner missed its motion
+# library's cache and planned it again (8 s) instead of loading it.
+BIN_MOVED_M = 0.010  # [m]
+BIN_MOVED_DEG = 1.5  # [deg]
+
+
+def _bin_moved(published: Marker | None, measured: Marker) -> bool:
+    """Whether a bin measured again is somewhere else: depth noise moves the rim fit by a
+    millimetre or so, and a planner (its motion-library cache key) should not see that."""
+    if published is None:
+        return True
+    a, b = published.pose, measured.pose
+    shift_m = np.hypot(a.position.x - b.position.x, a.position.y - b.position.y)
+    yaw = [2.0 * np.arctan2(q.z, q.w) for q in (a.orientation, b.orientation)]
+    turn_deg = np.degrees(abs((yaw[0] - yaw[1] + np.pi) % (2 * np.pi) - np.pi))
+    # A rectangle is the same turned half a turn.
+    turn_deg = min(turn_deg, abs(turn_deg - 180.0))
+    return bool(shift_m > BIN_MOVED_M or turn_deg > BIN_MOVED_DEG)
 
 
 def _object_marker(fit, index: int, stamp, frame_id: str) -> Marker:

@@ -32,6 +32,9 @@ class SegmentationSettings:
     max_curvature_per_m: float = 8.0  # flatter than a 125 mm radius; a can's side is 30 /m
     wall_margin_m: float = 0.004  # inside the inner walls by this much
     floor_margin_m: float = 0.008  # above the floor top by this much
+    # Above the rim, an object on the pile may hang out over a wall: its face is not cut there.
+    overhang_m: float = 0.06
+    above_rim_m: float = 0.015  # what is this far above the rim is not the wall's top
 
 
 @dataclass(frozen=True)
@@ -51,15 +54,21 @@ class Face:
 
 def inside_bin(points_world: np.ndarray, bin_pose: BinPose, description: BinDescription,
                settings: SegmentationSettings) -> np.ndarray:
-    """(H, W) bool: inside the bin's inner walls and above its floor."""
+    """(H, W) bool: inside the bin's inner walls and above its floor, or above the rim and
+    at most ``overhang_m`` out over a wall."""
     local = transform_points(invert(bin_pose.matrix), points_world.reshape(-1, 3))
     local = local.reshape(points_world.shape)
     length, width, height = bin_pose.inner_size_m
+    rim_z = description.floor_thickness_m + height
     with np.errstate(invalid="ignore"):
-        return ((np.abs(local[..., 0]) < length / 2 - settings.wall_margin_m)
-                & (np.abs(local[..., 1]) < width / 2 - settings.wall_margin_m)
-                & (local[..., 2] > description.floor_thickness_m + settings.floor_margin_m)
-                & (local[..., 2] < description.floor_thickness_m + height + 0.3))
+        x, y, z = np.abs(local[..., 0]), np.abs(local[..., 1]), local[..., 2]
+        walls = (x < length / 2 - settings.wall_margin_m) & \
+            (y < width / 2 - settings.wall_margin_m)
+        overhang = (x < length / 2 + settings.overhang_m) & \
+            (y < width / 2 + settings.overhang_m) & (z > rim_z + settings.above_rim_m)
+        return ((walls | overhang)
+                & (z > description.floor_thickness_m + settings.floor_margin_m)
+                & (z < rim_z + 0.3))
 
 
 def edges(points_world: np.ndarray, rgb: np.ndarray, settings: SegmentationSettings):
@@ -166,6 +175,7 @@ def segment_regions(points_world: np.ndarray, rgb: np.ndarray, bin_pose: BinPose
                     min_unexplained_px: int = 80) -> tuple[list[Face], list[np.ndarray]]:
     """Flat faces, and the parts of regions no flat face explains (each the largest connected
     part left, at least ``min_unexplained_px``): curved surfaces, such as a cylinder's side."""
+    open3d.utility.random.seed(0)  # RANSAC: one frame, one answer
     valid = np.all(np.isfinite(points_world), axis=-1)
     region = valid & inside_bin(points_world, bin_pose, description, settings)
     region &= ~edges(points_world, rgb, settings)

@@ -28,6 +28,8 @@ PARAMETERS = (
                   "poses [s]", 1.0, 3600.0),
     ParameterSpec("pairing_timeout_s", 1.0, "how long half a Cartesian request waits for its "
                   "other half [s]", 0.05, 10.0),
+    ParameterSpec("fault_failure_rate", 0.0, "fault injection: share of requests answered with "
+                  "a failure, whatever they ask [1]", 0.0, 1.0),
 )
 
 
@@ -49,3 +51,4 @@ class PlannerConfig:
     bins_from_perception: bool
     bins_wait_s: float
     pairing_timeout_s: float
+    fault_failure_rate: float

@@ -224,8 +224,11 @@ def _load(path: str) -> tuple[dict, list[StoredMotion]]:
 
 def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: str,
                   velocity_limits, acceleration_limits, timed,
-                  log=print) -> MotionLibrary:
+                  log=print, should_stop=None) -> MotionLibrary:
     """Load the library for this scene from the cache, or plan it and store it.
+
+    ``should_stop()`` true (the node shutting down) abandons the build with
+    ``PlanningStopped`` at once (inside an RRT* run too); nothing half-built is stored.
 
     ``timed(waypoints, attached)`` is the planner's time parameterization with its final check
     (limits and collisions along the executed spline); it raises when a path cannot be made a
@@ -261,7 +264,7 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
                         configurations[start], configurations[goal], scene.lower_rad,
                         scene.upper_rad, scene.is_valid, "rrt_star",
                         factor * settings.rrt_star_budget_s, settings.resolution_rad,
-                        settings.simplify_budget_s)
+                        settings.simplify_budget_s, should_stop=should_stop)
                     break
                 except NoPathFound as failure:
                     log(f"{start} -> {goal}: {failure.reason}; trying again with more time")

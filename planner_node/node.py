@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import queue
+import random
 import threading
 import time
 
@@ -31,6 +32,7 @@ from cell_core.parameters import read_parameters
 from planner_node.bin_markers import bin_poses_from_markers
 from planner_node.config import PARAMETERS, PlannerConfig, default_cache_dir
 from planner_node.motion_library import LibrarySettings
+from planner_node.ompl_adapter import PlanningStopped
 from planner_node.planner import (
     CartesianRequest,
     JointRequest,
@@ -57,6 +59,7 @@ class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner_node")
         self.config = PlannerConfig(**read_parameters(self, PARAMETERS))
+        self._fault_rng = random.Random(7)  # fault injection, reproducible
         self.cell = load_cell_description(self.config.cell_description or None)
         self.arm = self.cell.arm
         self.fatal_error = None
@@ -80,7 +83,8 @@ class PlannerNode(Node):
                                  self._on_cartesian_start, REQUESTS_QOS)
         self._measured_bins: dict = {}
         self._bins_lock = threading.Lock()
-        self.create_subscription(MarkerArray, "perception/bins", self._on_bins, REQUESTS_QOS)
+        # Latched: a planner started after perception measured the bins gets them at once.
+        self.create_subscription(MarkerArray, "perception/bins", self._on_bins, LATCHED)
         self.create_timer(0.1, self._expire_halves)
         self._worker = threading.Thread(target=self._work, name="planner", daemon=True)
         self._worker.start()
@@ -161,6 +165,8 @@ class PlannerNode(Node):
     def _work(self) -> None:
         try:
             planner = self._make_planner()
+        except PlanningStopped:
+            return  # shutting down before the library was ready
         except Exception as error:  # noqa: BLE001 - reported, and the node exits non-zero
             self.fatal_error = error
             self.get_logger().fatal(f"cannot prepare the motion library: {error}")
@@ -184,9 +190,12 @@ class PlannerNode(Node):
                 rrt_star_budget_s=config.rrt_star_budget_s, simplify_budget_s=0.5,
                 resolution_rad=0.01, padding_m=config.collision_padding_m))
         bins = self._wait_for_bins()
+        if self._stop.is_set():
+            raise PlanningStopped("stopped while waiting for the bins")
         planner = MotionPlanner(self.cell, settings, bins)
         library = planner.prepare_library(config.cache_dir or default_cache_dir(),
-                                          log=self.get_logger().info)
+                                          log=self.get_logger().info,
+                                          should_stop=self._stop.is_set)
         report = library.report
         self.get_logger().info(
             f"motion library {report.key} from {report.source}: {report.motions} motions, "
@@ -211,14 +220,18 @@ class PlannerNode(Node):
         received = time.perf_counter()
         try:
             options = parse_options(options_text)
+            if self.config.fault_failure_rate > 0 and \
+                    self._fault_rng.random() < self.config.fault_failure_rate:
+                raise PlanningFailed("injected failure (fault_failure_rate)")
             if options.start == START_CURRENT:
                 self._check_current(names, start)
             if kind == "joint":
                 result = planner.plan_joint(JointRequest(
-                    names, start, goal_or_poses, options.held, options.budget_s))
+                    names, start, goal_or_poses, options.held, options.budget_s,
+                    options.speed))
             else:
                 result = planner.plan_cartesian(CartesianRequest(
-                    names, start, goal_or_poses, options.held))
+                    names, start, goal_or_poses, options.held, options.speed))
         except (RequestError, PlanningFailed) as error:
             self._publish_failure(key, kind, getattr(error, "reason", str(error)),
                                   time.perf_counter() - received,

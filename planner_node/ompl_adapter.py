@@ -33,6 +33,10 @@ class NoPathFound(CellError):
         super().__init__(reason)
 
 
+class PlanningStopped(CellError):
+    """The node is shutting down: a plan in progress was abandoned."""
+
+
 @dataclass(frozen=True)
 class JointPath:
     waypoints_rad: np.ndarray  # (N, dof), first = start, last = goal
@@ -47,11 +51,16 @@ def path_length_rad(waypoints_rad: np.ndarray) -> float:
 
 def plan_joint_path(start_rad, goal_rad, lower_rad, upper_rad, is_valid, algorithm: str,
                     time_budget_s: float, resolution_rad: float = 0.01,
-                    simplify_budget_s: float = 0.5, rrt_range_rad: float = 0.0) -> JointPath:
+                    simplify_budget_s: float = 0.5, rrt_range_rad: float = 0.0,
+                    should_stop=None) -> JointPath:
     """A collision-free joint path from start to goal, or ``NoPathFound`` with the reason.
 
     ``resolution_rad`` is the largest joint-space step between checked states on an edge.
     RRT* uses the whole ``time_budget_s`` to improve the path; RRTConnect returns its first.
+    ``should_stop()`` true ends the search early with ``PlanningStopped``. It is evaluated in the
+    planning thread at each of the planner's checks: OMPL's periodic form evaluates it on a thread
+    of its own, which waits for the GIL the planning thread holds and deadlocks at the end of the
+    solve.
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; one of {ALGORITHMS}")
@@ -80,7 +89,14 @@ def plan_joint_path(start_rad, goal_rad, lower_rad, upper_rad, is_valid, algorit
     if rrt_range_rad > 0:
         planner.setRange(rrt_range_rad)
     setup.setPlanner(planner)
-    solved = setup.solve(time_budget_s)
+    if should_stop is None:
+        solved = setup.solve(time_budget_s)
+    else:
+        solved = setup.solve(ob.plannerOrTerminationCondition(
+            ob.timedPlannerTerminationCondition(time_budget_s),
+            ob.PlannerTerminationCondition(lambda: bool(should_stop()))))
+        if should_stop():
+            raise PlanningStopped(f"{algorithm} stopped: the node is shutting down")
     if not solved or not setup.haveExactSolutionPath():
         raise NoPathFound(
             f"{algorithm} found no collision-free path in {time_budget_s:.2f} s "

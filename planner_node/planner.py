@@ -68,8 +68,9 @@ class JointRequest:
     joint_names: tuple[str, ...]
     start_rad: np.ndarray
     goal_rad: np.ndarray
-    held: str = NOTHING  # none, envelope, a catalogue object name or box:X,Y,Z (tool axes, m)
+    held: str = NOTHING  # none, envelope, a catalogue object or box:X,Y,Z[,YAW_DEG] (tool axes)
     budget_s: float | None = None
+    speed: float = 1.0  # fraction of the joint velocity and acceleration limits (a heavy load)
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class CartesianRequest:
     start_rad: np.ndarray
     waypoints_world: tuple[np.ndarray, ...]  # tool poses T_world_tool
     held: str = NOTHING
+    speed: float = 1.0  # fraction of the joint velocity and acceleration limits (a push)
 
 
 @dataclass(frozen=True)
@@ -105,10 +107,10 @@ class MotionPlanner:
         self.scene.close()
 
     # --- library ------------------------------------------------------------------------------
-    def prepare_library(self, cache_dir: str, log=print) -> MotionLibrary:
+    def prepare_library(self, cache_dir: str, log=print, should_stop=None) -> MotionLibrary:
         self.library = build_library(
             self.scene, self.settings.library, cache_dir, self.velocity_limits,
-            self.acceleration_limits, self._timed, log)
+            self.acceleration_limits, self._timed, log, should_stop)
         return self.library
 
     # --- requests -----------------------------------------------------------------------------
@@ -131,13 +133,19 @@ class MotionPlanner:
             return AttachedBody.envelope_of(self.cell.objects.values())
         if held.startswith("box:"):
             try:
-                x, y, z = (float(v) for v in held[4:].split(","))
+                values = [float(v) for v in held[4:].split(",")]
+                if len(values) not in (3, 4):
+                    raise ValueError
             except ValueError:
-                x = y = z = float("nan")
-            if not all(math.isfinite(v) and 0.0 < v <= 1.0 for v in (x, y, z)):
-                raise PlanningFailed(f"held {held!r} is not box:X,Y,Z with extents in (0, 1] m "
-                                     "along the tool's x, y and z")
-            return AttachedBody.box("held box", x, y, z)
+                values = [float("nan")] * 3
+            x, y, z = values[:3]
+            yaw_deg = values[3] if len(values) == 4 else 0.0
+            if not all(math.isfinite(v) and 0.0 < v <= 1.0 for v in (x, y, z)) or \
+                    not (math.isfinite(yaw_deg) and abs(yaw_deg) <= 360.0):
+                raise PlanningFailed(f"held {held!r} is not box:X,Y,Z[,YAW_DEG] with extents "
+                                     "in (0, 1] m along the tool's x, y and z, turned by "
+                                     "YAW_DEG (within +-360) about the tool's z")
+            return AttachedBody.box("held box", x, y, z, math.radians(yaw_deg))
         model = self.cell.objects.get(held)
         if model is None:
             raise PlanningFailed(f"held object {held!r} is not 'none', 'envelope' or one of "
@@ -199,7 +207,11 @@ class MotionPlanner:
             motion = self.library.motion(start_name, goal_name) if start_name and goal_name \
                 else None
             if motion is not None and (motion.carries_objects or attached is None):
-                return PlanResult(motion.trajectory, "precomputed",
+                trajectory = motion.trajectory
+                if request.speed < 1.0:  # the same path, timed at the lower limits
+                    trajectory = self._timed(trajectory.positions_rad, attached,
+                                             speed=request.speed)
+                return PlanResult(trajectory, "precomputed",
                                   time.perf_counter() - started, motion.path_length_rad,
                                   start_name, goal_name)
         previous = self.scene.attached
@@ -216,7 +228,7 @@ class MotionPlanner:
                 start, goal, self.scene.lower_rad, self.scene.upper_rad,
                 lambda q: self.scene.is_valid(q) or self._near_start(q, start), "rrt_connect",
                 budget, self.settings.library.resolution_rad, simplify_budget_s=0.2)
-            trajectory = self._timed(path.waypoints_rad, attached)
+            trajectory = self._timed(path.waypoints_rad, attached, speed=request.speed)
         finally:
             self.scene.attach(previous)
         return PlanResult(trajectory, "online", time.perf_counter() - started, path.length_rad)
@@ -228,12 +240,14 @@ class MotionPlanner:
         return bool(np.max(np.abs(q - start)) < 0.05 and self.scene.is_valid(q, 0.0))
 
     def _timed(self, waypoints: np.ndarray, attached: AttachedBody | None,
-               padding_m: float = 0.0, with_accelerations: bool = True) -> TimedTrajectory:
+               padding_m: float = 0.0, with_accelerations: bool = True,
+               speed: float = 1.0) -> TimedTrajectory:
         last_error = None
         for step_rad in (0.1, 0.03, 0.01):
-            trajectory = time_optimal(densify(waypoints, step_rad), self.velocity_limits,
-                                      self.acceleration_limits, self.settings.sample_period_s,
-                                      with_accelerations)
+            trajectory = time_optimal(densify(waypoints, step_rad),
+                                      self.velocity_limits * speed,
+                                      self.acceleration_limits * speed,
+                                      self.settings.sample_period_s, with_accelerations)
             try:
                 self._check_trajectory(trajectory, attached, padding_m)
             except (PlanningFailed, TimingFailed) as error:
@@ -243,7 +257,8 @@ class MotionPlanner:
         raise PlanningFailed("the timed path fails its final check: "
                              f"{getattr(last_error, 'reason', last_error)}")
 
-    def _timed_segments(self, positions: np.ndarray, waypoint_indices) -> TimedTrajectory:
+    def _timed_segments(self, positions: np.ndarray, waypoint_indices,
+                        speed: float = 1.0) -> TimedTrajectory:
         """Each straight tool line timed on its own, at rest at its waypoint (a corner between
         two lines cannot be taken at speed while staying on both). Joined, the points carry no
         accelerations: the driver's cubic spline may change acceleration where the arm stops
@@ -251,8 +266,8 @@ class MotionPlanner:
         bounds = [0, *waypoint_indices]
         spans = [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
         if len(spans) <= 1:
-            return self._timed(positions, None)
-        parts = [self._timed(positions[a:b + 1], None, with_accelerations=False)
+            return self._timed(positions, None, speed=speed)
+        parts = [self._timed(positions[a:b + 1], None, with_accelerations=False, speed=speed)
                  for a, b in spans]
         times, q, qd = [parts[0].times_s], [parts[0].positions_rad], [parts[0].velocities_rad_s]
         offset = parts[0].duration_s
@@ -316,7 +331,8 @@ class MotionPlanner:
                 raise PlanningFailed(
                     f"Cartesian path achieved {100 * line.fraction:.1f} % of the line: "
                     f"{line.stop_reason}", fraction=line.fraction)
-            trajectory = self._timed_segments(line.positions_rad, line.waypoint_indices)
+            trajectory = self._timed_segments(line.positions_rad, line.waypoint_indices,
+                                              request.speed)
             if attached is not None:  # the held body's own final check, past its contact zone
                 self._check_held_beyond_contact(trajectory, attached)
         finally:

@@ -38,16 +38,20 @@ SELF_PADDING_M = 0.0005  # clearance kept between the arm's own links [m]
 class AttachedBody:
     """A body hanging from the tool along its +z axis (the cup's approach direction): a
     cylinder symmetric about the axis, so any grasp yaw is covered, or, when the grasp is known
-    (``box_m``), a box of those extents along the tool's x, y and z."""
+    (``box_m``), a box of those extents along the tool's x, y and z, centred on the tool's
+    axis, turned ``yaw_rad`` about it (the held object's own outline, which for a box held
+    askew is far smaller than its box in tool axes)."""
 
     name: str
     radius_m: float
     length_m: float
     box_m: tuple[float, float, float] | None = None
+    yaw_rad: float = 0.0
 
     @classmethod
-    def box(cls, name: str, x_m: float, y_m: float, z_m: float) -> AttachedBody:
-        return cls(name, float(np.hypot(x_m, y_m)) / 2, z_m, (x_m, y_m, z_m))
+    def box(cls, name: str, x_m: float, y_m: float, z_m: float,
+            yaw_rad: float = 0.0) -> AttachedBody:
+        return cls(name, float(np.hypot(x_m, y_m)) / 2, z_m, (x_m, y_m, z_m), float(yaw_rad))
 
     @classmethod
     def envelope_of(cls, objects, grasp_offset_m: float = 0.02) -> AttachedBody:
@@ -127,6 +131,10 @@ class PlanningScene:
             tool = self.kinematics.tool_pose_world(positions_rad)
             centre = tool.copy()
             centre[:3, 3] = tool[:3, 3] + tool[:3, 2] * self.attached.length_m / 2
+            if self.attached.yaw_rad:
+                c, s = np.cos(self.attached.yaw_rad), np.sin(self.attached.yaw_rad)
+                centre[:3, :3] = tool[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0],
+                                                          [0.0, 0.0, 1.0]])
             xyz, quat = xyz_quat_from_matrix(centre)
             self.client.resetBasePositionAndOrientation(self._attached_id, xyz, quat)
 

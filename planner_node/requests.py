@@ -24,35 +24,45 @@ class RequestError(CellError):
 
 @dataclass(frozen=True)
 class RequestOptions:
-    held: str = HELD_NONE  # none, envelope, a catalogue object name or box:X,Y,Z
+    held: str = HELD_NONE  # none, envelope, a catalogue object name or box:X,Y,Z[,YAW_DEG]
     start: str = START_CURRENT  # current: checked against /joint_states; planned: trusted
     budget_s: float | None = None  # online planning time budget; None: the node's default
+    speed: float = 1.0  # fraction of the joint velocity and acceleration limits
 
 
 def parse_options(text: str) -> RequestOptions:
-    """``"held=envelope;start=planned;budget_s=0.5"`` to options; '' gives the defaults."""
+    """``"held=envelope;start=planned;budget_s=0.5;speed=0.2"`` to options; '' gives the
+    defaults."""
     values: dict[str, str] = {}
     for item in filter(None, (part.strip() for part in text.split(";"))):
         key, separator, value = item.partition("=")
         if not separator or not key.strip() or not value.strip():
             raise RequestError(f"option {item!r} in {text!r} is not key=value")
         values[key.strip()] = value.strip()
-    unknown = set(values) - {"held", "start", "budget_s"}
+    unknown = set(values) - {"held", "start", "budget_s", "speed"}
     if unknown:
         raise RequestError(f"unknown option(s) {sorted(unknown)} in {text!r}; known: held, "
-                           "start, budget_s")
+                           "start, budget_s, speed")
     start = values.get("start", START_CURRENT)
     if start not in (START_CURRENT, START_PLANNED):
         raise RequestError(f"start={start!r} is not {START_CURRENT!r} or {START_PLANNED!r}")
-    budget = None
-    if "budget_s" in values:
-        try:
-            budget = float(values["budget_s"])
-        except ValueError:
-            budget = math.nan
-        if not math.isfinite(budget) or not 0.0 < budget <= 60.0:
-            raise RequestError(f"budget_s={values['budget_s']!r} is not a number in (0, 60]")
-    return RequestOptions(held=values.get("held", HELD_NONE), start=start, budget_s=budget)
+    budget = _number(values, "budget_s", None, lambda v: 0.0 < v <= 60.0, "(0, 60]")
+    speed = _number(values, "speed", 1.0, lambda v: 0.01 <= v <= 1.0, "[0.01, 1]")
+    return RequestOptions(held=values.get("held", HELD_NONE), start=start, budget_s=budget,
+                          speed=speed)
+
+
+def _number(values: dict, key: str, default, in_range, range_text: str):
+    """Option ``key`` as a finite number in its range, or ``default`` when it is not given."""
+    if key not in values:
+        return default
+    try:
+        number = float(values[key])
+    except ValueError:
+        number = math.nan
+    if not math.isfinite(number) or not in_range(number):
+        raise RequestError(f"{key}={values[key]!r} is not a number in {range_text}")
+    return number
 
 
 class RequestPairer:

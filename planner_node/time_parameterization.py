@@ -73,7 +73,9 @@ def densify(waypoints_rad: np.ndarray, max_step_rad: float) -> np.ndarray:
     return np.array(points)
 
 
-def _dedupe(waypoints_rad: np.ndarray, tolerance_rad: float = 1e-6) -> np.ndarray:
+def _dedupe(waypoints_rad: np.ndarray, tolerance_rad: float = 1e-5) -> np.ndarray:
+    """Waypoints without repeats: a step under ``tolerance_rad`` (far below any tolerance of
+    the driver) is no motion, and toppra finds no timing for a path that short."""
     keep = [0] + [k for k in range(1, len(waypoints_rad))
                   if np.max(np.abs(waypoints_rad[k] - waypoints_rad[k - 1])) > tolerance_rad]
     return waypoints_rad[keep]

@@ -12,19 +12,19 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
+from cell_core.arm_controller import ArmController, ControllerState, joint_limits_for
 from cell_core.description import CellDescription
 from cell_core.errors import CellError
-from cell_core.robot_model import joint_position_limits
+from cell_core.joint_trajectory import JointSpline
 from cell_core.trajectory_command import TrajectoryCommand
-from sim_bridge_node.arm_controller import ArmController, ControllerState
 from sim_bridge_node.config import SimBridgeConfig
 from sim_bridge_node.depth_noise import apply_depth_noise, to_millimetres_u16
 from sim_bridge_node.ground_truth import classify_object
-from sim_bridge_node.joint_trajectory import JointLimits, JointSpline
 from sim_bridge_node.render_worker import Renderer, RenderWorker, Snapshot
 from sim_bridge_node.scene import SceneSpec, sample_scene
 from sim_bridge_node.suction import HoldEnd, SuctionGripper
 from sim_bridge_node.world import SimWorld
+from sim_bridge_node.world_state import WorldState, WorldStateError
 
 
 class RenderTimeout(CellError):
@@ -40,18 +40,6 @@ class CameraFrame:
     rgb: np.ndarray  # (H, W, 3) uint8
     depth_mm: np.ndarray  # (H, W) uint16, 0 = invalid
     instance_mask: np.ndarray  # (H, W) uint16, ground truth: object_id + 1, 0 = none
-
-
-def joint_limits_for(cell: CellDescription) -> JointLimits:
-    arm = cell.arm
-    position_limits = np.array(joint_position_limits(arm))
-    return JointLimits(
-        joint_names=arm.joint_names,
-        lower_rad=position_limits[:, 0],
-        upper_rad=position_limits[:, 1],
-        velocity_rad_s=np.array(arm.velocity_limits_rad_s),
-        acceleration_rad_s2=np.array(arm.acceleration_limits_rad_s2),
-    )
 
 
 class SimBridge:
@@ -97,6 +85,33 @@ class SimBridge:
         self._build(self.seed + 1 if seed is None else seed)
         self.hold_ends.clear()
         return self.seed
+
+    # --- kept across a restart (world_state.py) -------------------------------------------
+    def capture_state(self) -> WorldState:
+        positions, _ = self.world.joint_state()
+        return WorldState(
+            seed=self.seed, models=tuple(d.model_name for d in self.scene.drops),
+            time_s=self.time_s, joint_positions_rad=tuple(float(q) for q in positions),
+            object_poses=tuple((tuple(float(v) for v in p), tuple(float(v) for v in q))
+                               for p, q in self.world.object_poses_world()))
+
+    def restore_state(self, state: WorldState, time_s: float) -> None:
+        """The world as ``state`` saved it (of this scene: its seed and models), at rest, the
+        arm holding there with no trajectory, the suction off; sim time ``time_s``."""
+        models = tuple(d.model_name for d in self.scene.drops)
+        if not state.matches(self.seed, models):
+            raise WorldStateError(
+                f"the saved world is of seed {state.seed} with {len(state.models)} objects; "
+                f"this scene is seed {self.seed} with {len(models)}")
+        for body, (position, orientation) in zip(self.world.object_ids, state.object_poses,
+                                                 strict=True):
+            self.client.resetBasePositionAndOrientation(body, position, orientation)
+            self.client.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
+        positions = np.array(state.joint_positions_rad)
+        self.world.reset_joints(positions)
+        self.controller.hold_at(positions)
+        self.suction.set_suction(False)
+        self.time_s = time_s
 
     # --- driver interface ------------------------------------------------------------------
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +202,13 @@ class SimBridge:
         return [classify_object(position, self.scene.bins, body == held)
                 for body, (position, _) in zip(self.world.object_ids, self.object_poses(),
                                                strict=True)]
+
+    def object_motion(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Ground truth: object ``index``'s position [m] and linear velocity [m/s] in world."""
+        body = self.world.object_ids[index]
+        position, _ = self.client.getBasePositionAndOrientation(body)
+        velocity, _ = self.client.getBaseVelocity(body)
+        return np.array(position), np.array(velocity)
 
     def close(self) -> None:
         if self._worker is not None:

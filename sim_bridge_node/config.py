@@ -26,11 +26,21 @@ PARAMETERS = (
     ParameterSpec("depth_noise", True, "apply the described D435-class depth noise"),
     ParameterSpec("slip_probability", 0.0, "chance a sealed hold slips off during transfer [1]",
                   0.0, 1.0),
+    ParameterSpec("fault_camera_drop_rate", 0.0, "fault injection: share of camera frames "
+                  "dropped [1]", 0.0, 0.9),
+    ParameterSpec("fault_camera_delay_s", 0.0, "fault injection: camera frames published this "
+                  "late, keeping their stamps [s]", 0.0, 2.0),
+    ParameterSpec("fault_depth_hole_rate", 0.0, "fault injection: share of depth images given "
+                  "a hole with no return [1]", 0.0, 1.0),
     ParameterSpec("start_tolerance_rad", 0.01, "largest distance of a trajectory's first point "
                   "(at time 0) from the current position [rad]", 0.0, 0.2),
     ParameterSpec("ground_truth_rate_hz", 10.0, "/sim/objects and /sim/scene_summary rate, sim "
                   "time [Hz]", 0.1, 100.0),
     ParameterSpec("diagnostics_rate_hz", 1.0, "/diagnostics rate, sim time [Hz]", 0.1, 10.0),
+    ParameterSpec("state_file", "", "where the world is saved, to resume from after a restart "
+                  "(sim_bridge_node/world_state.py); '' = not kept"),
+    ParameterSpec("state_period_s", 0.2, "how often the world is saved, sim time [s]", 0.01,
+                  10.0),
 )
 
 
@@ -48,9 +58,14 @@ class SimBridgeConfig:
     camera_rate_hz: float
     depth_noise: bool
     slip_probability: float
+    fault_camera_drop_rate: float
+    fault_camera_delay_s: float
+    fault_depth_hole_rate: float
     start_tolerance_rad: float
     ground_truth_rate_hz: float
     diagnostics_rate_hz: float
+    state_file: str
+    state_period_s: float
 
     @classmethod
     def defaults(cls, **overrides) -> SimBridgeConfig:

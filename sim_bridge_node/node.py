@@ -15,6 +15,7 @@ import queue
 import threading
 import time
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -26,11 +27,14 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from cell_core.arm_controller import controller_status
 from cell_core.description import load_cell_description
+from cell_core.joint_trajectory import TrajectoryRejected
 from cell_core.msg_to_numpy import trajectory_command_from_msg
 from cell_core.node_main import run_node
 from cell_core.numpy_to_msg import (
     camera_info_msg,
+    controller_status_msg,
     image_msg,
     joint_state_msg,
     key_values,
@@ -38,11 +42,11 @@ from cell_core.numpy_to_msg import (
     xyz_quat_to_pose_msg,
 )
 from cell_core.parameters import accept_updates, read_parameters
-from sim_bridge_node.arm_controller import ControllerState
 from sim_bridge_node.bridge import SimBridge
+from sim_bridge_node.camera_faults import CameraFaults, CameraFaultSettings
 from sim_bridge_node.config import PARAMETERS, SimBridgeConfig
 from sim_bridge_node.ground_truth import location_counts
-from sim_bridge_node.joint_trajectory import TrajectoryRejected
+from sim_bridge_node.world_state import WorldStateError, load_state, save_state
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -58,6 +62,7 @@ class SimBridgeNode(Node):
     def __init__(self):
         super().__init__("sim_bridge_node")
         self.config = SimBridgeConfig(**read_parameters(self, PARAMETERS))
+        self._last_locations: dict = {}  # (seed, object index) -> ground-truth location
         self._next_seed: int | None = None  # set with `ros2 param set ... seed N`: next reset
         accept_updates(self, PARAMETERS, ("seed",),
                        lambda _, value: setattr(self, "_next_seed", value))
@@ -97,14 +102,38 @@ class SimBridgeNode(Node):
 
         self._rtf_samples: collections.deque = collections.deque()
         self._camera_stamps = {name: collections.deque(maxlen=20) for name in self.cell.cameras}
+        self._camera_faults = CameraFaults(CameraFaultSettings(
+            drop_rate=self.config.fault_camera_drop_rate,
+            delay_s=self.config.fault_camera_delay_s,
+            depth_hole_rate=self.config.fault_depth_hole_rate),
+            np.random.default_rng([self.config.seed, 3]))
         self._last_vacuum = None
         self.fatal_error: Exception | None = None
+        self._resume()
         self._publish_initial_scene()
         self._thread = threading.Thread(target=self._sim_loop, name="sim_loop", daemon=True)
         self._thread.start()
         self.get_logger().info(
             f"cell '{self.cell.name}' seed {self.bridge.seed}, {len(self.bridge.scene.drops)} "
             f"objects, real_time_factor {self.config.real_time_factor}")
+
+    def _resume(self) -> None:
+        """Started again after a crash: the world as it was saved (``state_file``)."""
+        path = self.config.state_file
+        if not path:
+            return
+        try:
+            state = load_state(path)
+            if state is None:
+                self.get_logger().info(f"no saved world at {path}: a new scene")
+                return
+            self.bridge.restore_state(state, state.time_s + self.config.state_period_s)
+        except WorldStateError as error:
+            self.get_logger().warning(f"not resuming: {error}; a new scene")
+            return
+        self.get_logger().warning(
+            f"resumed the world saved at sim time {state.time_s:.3f} s ({path}): "
+            f"{len(state.models)} objects where they were, the arm holding, suction off")
 
     # --- callbacks (any executor thread): enqueue only ---------------------------------------
     def _on_trajectory(self, msg: JointTrajectory) -> None:
@@ -186,7 +215,7 @@ class SimBridgeNode(Node):
             for name, camera in self.cell.cameras.items()
         }
         next_camera = dict.fromkeys(camera_period, 0.0)
-        next_truth = next_diagnostics = next_vacuum = 0.0
+        next_truth = next_diagnostics = next_vacuum = next_save = 0.0
         wall_start, sim_start = time.monotonic(), bridge.time_s
         step = 0
         while not self._stop.is_set() and self.context.ok():
@@ -213,6 +242,13 @@ class SimBridgeNode(Node):
             if now >= next_diagnostics:
                 self._publish_diagnostics()
                 next_diagnostics = now + 1.0 / config.diagnostics_rate_hz
+            if config.state_file and now >= next_save:
+                try:
+                    save_state(config.state_file, bridge.capture_state())
+                except OSError as error:  # a full disk must not stop the arm
+                    self.get_logger().warning(f"could not save the world: {error}",
+                                              throttle_duration_sec=10)
+                next_save = now + config.state_period_s
             self._pace(wall_start, sim_start, now)
 
     def _pace(self, wall_start: float, sim_start: float, now: float) -> None:
@@ -237,6 +273,9 @@ class SimBridgeNode(Node):
         return (s1 - s0) / (w1 - w0) if w1 > w0 else 0.0
 
     def _cameras(self, now: float, next_camera: dict, camera_period: dict) -> None:
+        if self._camera_faults.settings.active:
+            for frame in self._camera_faults.due(now):  # delayed by fault injection
+                self._send_frame(frame)
         for frame in self.bridge.poll_frames():
             self._publish_frame(frame)
         due = [name for name, t in next_camera.items() if now >= t]
@@ -254,6 +293,15 @@ class SimBridgeNode(Node):
             self._publish_frame(frame)
 
     def _publish_frame(self, frame) -> None:
+        """Through the injected camera faults (none by default: published at once)."""
+        if not self._camera_faults.settings.active:
+            self._send_frame(frame)
+            return
+        self._camera_faults.push(frame)
+        for due in self._camera_faults.due(self.bridge.time_s):
+            self._send_frame(due)
+
+    def _send_frame(self, frame) -> None:
         camera = self.cell.cameras[frame.camera_name]
         color_pub, depth_pub, info_pub, mask_pub = self._camera_pubs[frame.camera_name]
         frame_id = camera.optical_frame
@@ -285,35 +333,33 @@ class SimBridgeNode(Node):
         values = {"seed": self.bridge.seed, "sim_time_s": f"{now:.3f}",
                   "objects_total": len(locations)}
         values.update({f"count_{k}": v for k, v in counts.items()})
-        for drop, location in zip(self.bridge.scene.drops, locations, strict=True):
+        last = self._last_locations
+        for index, (drop, location) in enumerate(zip(self.bridge.scene.drops, locations,
+                                                     strict=True)):
             values[f"object_{drop.object_id}"] = f"{drop.model_name} {location}"
+            before = last.get((self.bridge.seed, index))
+            if location == "lost" and before not in (None, "lost"):
+                self._say_lost(index, drop.model_name, before)
+        self._last_locations = {(self.bridge.seed, i): v for i, v in enumerate(locations)}
         summary.values = key_values(values)
         self._summary_pub.publish(summary)
 
+    def _say_lost(self, index: int, model_name: str, before: str) -> None:
+        """Evaluation only: where an object fell out, and how fast, next to the tool."""
+        position, velocity = self.bridge.object_motion(index)
+        tool = self.bridge.world.tool_pose_world()[:3, 3]
+        suction = self.bridge.suction
+        self.get_logger().warning(
+            f"object {index} ({model_name}) left {before}: now at "
+            f"{np.array2string(position, precision=3)} m moving "
+            f"{np.array2string(velocity, precision=2)} m/s; tool at "
+            f"{np.array2string(tool, precision=3)} m, vacuum {suction.vacuum}, last hold "
+            f"ended by {getattr(suction.last_hold_end, 'value', suction.last_hold_end)}")
+
     def _publish_diagnostics(self) -> None:
         bridge = self.bridge
-        controller = bridge.controller
-        state = bridge.controller_state
-        rejection = controller.last_rejection
-        level = DiagnosticStatus.OK
-        if state in (ControllerState.STOPPING, ControllerState.ESTOPPED):
-            level = DiagnosticStatus.WARN
-        if rejection is not None and bridge.time_s - rejection.time_s < 2.0:
-            level = DiagnosticStatus.ERROR
-        controller_status = DiagnosticStatus(
-            level=level, name="sim_bridge_node: arm_controller", hardware_id=self.arm.name,
-            message=(f"rejected: {rejection.reason.value}" if level == DiagnosticStatus.ERROR
-                     else state.value))
-        controller_status.values = key_values({
-            "state": state.value,
-            "accepted": controller.accepted_count,
-            "rejected": controller.rejected_count,
-            "last_rejection_reason": rejection.reason.value if rejection else "",
-            "last_rejection_detail": rejection.detail if rejection else "",
-            "last_rejection_time_s": f"{rejection.time_s:.3f}" if rejection else "",
-            "estop_pressed_time_s": f"{controller.estop_pressed_time_s:.4f}"
-            if controller.estop_pressed_time_s is not None else "",
-        })
+        arm_status = controller_status_msg("sim_bridge_node: arm_controller", self.arm.name,
+                                           controller_status(bridge.controller, bridge.time_s))
         rtf = self.achieved_real_time_factor
         simulation = DiagnosticStatus(
             level=DiagnosticStatus.OK, name="sim_bridge_node: simulation",
@@ -342,7 +388,7 @@ class SimBridgeNode(Node):
             "load_n": f"{bridge.suction.last_load_n:.2f}"})
         array = DiagnosticArray()
         array.header.stamp = seconds_to_time(bridge.time_s)
-        array.status = [controller_status, simulation, objects, gripper]
+        array.status = [arm_status, simulation, objects, gripper]
         self._diagnostics_pub.publish(array)
 
     def close(self) -> None:

@@ -82,6 +82,13 @@ class Renderer:
 
 
 def _worker_main(connection, cell: CellDescription, scene: SceneSpec) -> None:
+    try:
+        _serve(connection, cell, scene)
+    except (KeyboardInterrupt, EOFError):
+        return  # the node's Ctrl-C reaches its whole process group, or the node is gone
+
+
+def _serve(connection, cell: CellDescription, scene: SceneSpec) -> None:
     renderer = Renderer(cell, scene)
     connection.send("ready")
     while True:
@@ -103,9 +110,16 @@ class RenderWorker:
         self._process = context.Process(target=_worker_main, args=(child, cell, scene),
                                         daemon=True, name="sim_render_worker")
         self._process.start()
-        if not self._connection.poll(start_timeout_s) or self._connection.recv() != "ready":
+        child.close()  # the worker's end: its death is then an end of file here
+        try:
+            ready = self._connection.poll(start_timeout_s) and self._connection.recv()
+        except EOFError:  # it died starting (a Ctrl-C to the process group while it imports)
+            ready = False
+        if ready != "ready":
+            code = self._process.exitcode
             self.close()
-            raise RuntimeError(f"render worker did not start within {start_timeout_s} s")
+            raise RuntimeError(f"render worker did not start within {start_timeout_s} s"
+                               + ("" if code is None else f" (it exited with status {code})"))
         self.busy = False
 
     def set_scene(self, scene: SceneSpec) -> None:

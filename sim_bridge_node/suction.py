@@ -13,7 +13,13 @@ load the cup must carry exceeds ``max_holding_force_n``:
 
 where pull is the force along the cup axis, shear the force across it and the peel moment the
 moment about the lip centre, all of m (a - g) at the object's centre of mass. ``slip_probability``
-makes a sealed hold fail at a random moment in its first seconds, for fault tests.
+makes a sealed hold fail at a random moment in its first seconds, for fault tests; the object
+that slipped does not seal again until the suction is switched off.
+
+The constraint itself transmits at most HOLD_FORCE_FACTOR x the holding force. Pressed harder
+onto a pile (the task lowers a held object into contact), the cup gives way, as a bellows does,
+instead of driving the object into what lies under it: with 2000 N it pushed objects through
+the 1 cm bin floor, and the pile burst out of the bin at 1 to 2 m/s when the cup let go.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ import pybullet
 from cell_core.end_effectors import SuctionCupDescription
 from cell_core.poses import invert, matrix_from_xyz_quat, xyz_quat_from_matrix
 from sim_bridge_node.world import GRAVITY_M_S2, SimWorld
+
+HOLD_FORCE_FACTOR = 4.0  # the hold constraint's force limit, in holding forces [1]
 
 CUP_SHEAR_FRICTION = 0.5
 RAY_COUNT = 16
@@ -81,6 +89,10 @@ class SuctionGripper:
         self._constraint: int | None = None
         self._held_mass_kg = 0.0
         self._slip_at_s: float | None = None
+        # An object that slipped off does not seal again until the suction is switched off:
+        # it falls away from the cup, but the step after the slip it still lies under the
+        # lip, and without this it sealed again at once (1 drop in 64 picks at 10 % slips).
+        self._slipped_body: int | None = None
         self._previous_velocity: np.ndarray | None = None
         self._acceleration = np.zeros(3)
 
@@ -91,6 +103,8 @@ class SuctionGripper:
 
     def set_suction(self, on: bool) -> None:
         self.suction_on = on
+        if not on:
+            self._slipped_body = None
         if not on and self.held_body is not None:
             self._drop(HoldEnd.RELEASED)
 
@@ -120,7 +134,8 @@ class SuctionGripper:
             return None
         if self.held_body is None:
             probe = self.probe_seal()
-            if probe.body_id is not None and probe.rim_fraction >= self.tool.seal_rim_fraction:
+            if probe.body_id is not None and probe.body_id != self._slipped_body and \
+                    probe.rim_fraction >= self.tool.seal_rim_fraction:
                 self._attach(probe.body_id, now_s)
             return None
         load = self._load_n(dt_s)
@@ -128,6 +143,7 @@ class SuctionGripper:
         if load > self.tool.max_holding_force_n:
             return self._drop(HoldEnd.OVERLOAD)
         if self._slip_at_s is not None and now_s >= self._slip_at_s:
+            self._slipped_body = self.held_body
             return self._drop(HoldEnd.SLIP)
         return None
 
@@ -140,7 +156,8 @@ class SuctionGripper:
         self._constraint = self.client.createConstraint(
             arm.body_id, arm.tool_link_index, body, -1, pybullet.JOINT_FIXED, (0, 0, 0),
             xyz.tolist(), (0, 0, 0), quat.tolist(), (0, 0, 0, 1))
-        self.client.changeConstraint(self._constraint, maxForce=2000.0)
+        self.client.changeConstraint(
+            self._constraint, maxForce=HOLD_FORCE_FACTOR * self.tool.max_holding_force_n)
         self.held_body = body
         self._held_mass_kg = self.client.getDynamicsInfo(body, -1)[0]
         self._previous_velocity = None

@@ -81,15 +81,41 @@ def object_at(pick_pose_world: np.ndarray, objects: list[SeenObject]) -> SeenObj
     return best
 
 
+def _corners_in_tool(seen: SeenObject, tool_pose_world: np.ndarray) -> np.ndarray:
+    """(8, 3) the seen object's box corners in tool axes, about the tool's origin [m]."""
+    half = seen.size_m / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    world = (corners * half) @ seen.pose_world[:3, :3].T + seen.pose_world[:3, 3]
+    return (world - tool_pose_world[:3, 3]) @ tool_pose_world[:3, :3]
+
+
 def held_box_in_tool(seen: SeenObject, tool_pose_world: np.ndarray,
                      margin_m: float = 0.01) -> tuple[float, float, float]:
     """Extents (x, y, z) of the box the held object fills in tool axes (its corners' bounding
     box, plus a margin; z measured from the lip down)."""
-    half = seen.size_m / 2
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    world = (corners * half) @ seen.pose_world[:3, :3].T + seen.pose_world[:3, 3]
-    local = (world - tool_pose_world[:3, 3]) @ tool_pose_world[:3, :3]
+    local = _corners_in_tool(seen, tool_pose_world)
     x = 2 * float(np.max(np.abs(local[:, 0]))) + margin_m
     y = 2 * float(np.max(np.abs(local[:, 1]))) + margin_m
     z = float(np.max(local[:, 2])) + margin_m
     return x, y, max(z, margin_m)
+
+
+def footprint_in_tool(seen: SeenObject, tool_pose_world: np.ndarray,
+                      margin_m: float = 0.01) -> tuple[float, float, float]:
+    """The held object's outline seen along the cup's axis: (length, width, yaw) with the length
+    along the direction ``yaw`` [rad] from the tool's x about the tool's z (the object's own
+    horizontal axis; twice its corners' farthest reach along it and across it from the cup's
+    axis, plus a margin). For a box held flat this is its face; ``held_box_in_tool``'s box in
+    tool axes is larger for any box held askew (a 25 x 15 cm shoe box: 30 x 26 cm)."""
+    rotation_in_tool = tool_pose_world[:3, :3].T @ seen.pose_world[:3, :3]
+    vertical = int(np.argmax(np.abs(rotation_in_tool[2, :])))  # nearest the cup's axis
+    horizontal = [a for a in range(3) if a != vertical]
+    first = max(horizontal, key=lambda a: float(np.hypot(*rotation_in_tool[:2, a])))
+    yaw = float(np.arctan2(rotation_in_tool[1, first], rotation_in_tool[0, first]))
+    local = _corners_in_tool(seen, tool_pose_world)
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    along = local[:, 0] * c + local[:, 1] * s_
+    across = -local[:, 0] * s_ + local[:, 1] * c
+    # About the cup's axis, as the placement sets it down (the cup a little off the centre).
+    return (2 * float(np.max(np.abs(along))) + margin_m,
+            2 * float(np.max(np.abs(across))) + margin_m, yaw)

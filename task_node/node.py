@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -48,10 +50,15 @@ from cell_core.numpy_to_msg import (
     seconds_to_time,
 )
 from cell_core.parameters import ParameterSpec, accept_updates, read_parameters
+from task_node.answering_peer import GONE, RETURNED, AnsweringPeer
 from task_node.grasp import SeenObject
 from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
+from task_node.request_store import STORE_HORIZON_S, expired
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+# State topics: only the latest counts. A deep queue on a busy 2-core machine made the program
+# act on joint states 0.4 s old (50 messages at 120 Hz) and time its moves from them.
+LATEST = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ARRIVAL_TOLERANCE_RAD = 0.01
@@ -59,7 +66,17 @@ REST_VELOCITY_RAD_S = 0.02  # below the driver's 0.05 rad/s start tolerance
 SUCTION_DEADLINE_S = 15.0  # sim time for the gripper service to answer, all calls together
 SETTLED_RAD = 0.006  # within the driver's 0.01 rad start tolerance, with room
 SETTLE_WAIT_S = 0.5
-STORE_HORIZON_S = 30.0  # planner and perception answers nobody claimed are dropped after [sim s]
+PEER_RETURN_TIMEOUT_S = 90.0  # wall: longest wait for a node that left the graph to return
+PEER_CHECK_S = 0.1  # how often (wall) a wait looks whether its answering node is still there
+REQUEST_RESENDS = 2  # a request unanswered by its deadline is sent again at most this often
+# A node that has just (re)joined may not have matched our publisher yet when we see its
+# subscription: a request sent then is lost (volatile topics). Unanswered this long (sim) after
+# such a sending, it is sent once more, before the full deadline.
+REJOIN_RETRY_S = 1.0
+# No joint states this long (wall clock): the driver is down [s]. Joint states come at 100 Hz or
+# more; with the 0.1 s check and the status on DDS, noticed 0.8-0.9 s after a kill (the contract:
+# within 1.5 s; at 1.0 s here one kill was noticed 1.48 s after it).
+DRIVER_SILENT_S = 0.75
 
 PARAMETERS = (
     ParameterSpec("cell_description", "", "path of the cell description YAML; '' = default"),
@@ -82,6 +99,11 @@ class Plan:
     sent_s: float = 0.0  # sim time it was sent to the driver
     requested_s: float = 0.0  # sim time the request went to the planner
     answered_s: float = 0.0  # sim time its answer arrived
+    # How it was asked for, to plan the rest of it again from where an e-stop left the arm:
+    # ("joint", goal) or ("cartesian", waypoint poses), and the request's options.
+    request: tuple = ()
+    options: str = ""
+    presses_at_start: int = 0  # e-stop presses counted when it was sent
 
 
 @dataclass
@@ -94,7 +116,24 @@ class Detection:
     answered_s: float = 0.0  # sim time the answer arrived
     rejected: str = ""  # perception's reasons for the objects it would not pick
     occupied_px: int = 0  # bin pixels clearly above its floor
+    image_stamp_s: float | None = None  # sim time of the frame it was computed from
     heights: HeightGrid | None = None  # how high the bin's contents stand
+
+
+def _sure_inside(bin_description) -> tuple[str, float, float, float, float, float, float]:
+    """(name, centre x, centre y, yaw, half length, half width, rim z) of the part of a bin's
+    inside that is inside it wherever the scene's spread puts it (nominal pose, inner size less
+    the size spread, the centre and yaw spreads taken off) [m, rad]."""
+    nominal = bin_description.nominal
+    shift_m = math.hypot(*bin_description.randomize_center_xy_m)
+    half = [(n - d) / 2.0 for n, d in zip(nominal.inner_size_m[:2],
+                                           bin_description.randomize_inner_size_m[:2],
+                                           strict=True)]
+    turn = math.sin(bin_description.randomize_yaw_rad)
+    return (bin_description.name, float(nominal.center_xy_m[0]), float(nominal.center_xy_m[1]),
+            float(nominal.yaw_rad), max(half[0] - shift_m - turn * half[1], 0.0),
+            max(half[1] - shift_m - turn * half[0], 0.0),
+            float(bin_description.floor_thickness_m + nominal.inner_size_m[2]))
 
 
 class TaskNode(Node):
@@ -108,22 +147,43 @@ class TaskNode(Node):
         self.settings = TaskSettings(
             mode=values["mode"], time_limit_s=values["time_limit_s"],
             target_rim_z_m=target.floor_thickness_m + target.nominal.inner_size_m[2],
-            largest_extent_m=max(m.max_extent_m for m in self.cell.objects.values()))
+            target_inner_size_m=tuple(float(n - d) for n, d in zip(
+                target.nominal.inner_size_m[:2], target.randomize_inner_size_m[:2],
+                strict=True)),
+            largest_extent_m=max(m.max_extent_m for m in self.cell.objects.values()),
+            bin_insides=tuple(_sure_inside(b) for b in self.cell.bins.values()),
+            cup_holding_force_n=float(getattr(self.arm.end_effector, "max_holding_force_n",
+                                              TaskSettings.cup_holding_force_n)),
+            object_masses_kg=tuple((m.name, m.mass_kg) for m in self.cell.objects.values()))
         self.fatal_error = None
         self._condition = threading.Condition()
         self._joint = None  # (stamp_s, positions, velocities)
-        self._vacuum = False
+        self._vacuum: bool | None = None  # None until the driver's first gripper/vacuum
+        self._estop = False  # as the driver hears it on estop
+        # No joint states for DRIVER_SILENT_S (wall clock): the driver died or hangs. Like the
+        # e-stop: nothing is sent and deadlines stand still until it is heard again.
+        self._driver_silent = False
+        self._last_joint_wall_s: float | None = None
+        self._halts = 0  # e-stop presses and driver losses: a move under way was interrupted
+        self.driver_losses: list[tuple[float, float | None]] = []  # (lost, back) sim time
+        self._estop_presses = 0
+        self.estop_interruptions = 0  # moves stopped by an e-stop and planned again
         self._library = None
         self._plans: dict[str, dict] = {}
         self._detections: dict[str, dict] = {}
+        # key -> (request, perception's subscription ids when it was sent), kept to send again
+        self._detect_requests: dict[str, tuple[Header, frozenset]] = {}
+        self.peer_losses: dict[str, int] = {}  # node -> times it left the graph mid-request
+        self.unanswered: dict[str, int] = {}  # node -> requests sent again after a deadline
         self._latest_picks = {}
         self._latest_objects = {}
         self._counter = itertools.count(1)
         self._stop = threading.Event()
         group = ReentrantCallbackGroup()
         sub = self.create_subscription
-        sub(JointState, "joint_states", self._on_joints, RELIABLE, callback_group=group)
-        sub(Bool, "gripper/vacuum", self._on_vacuum, RELIABLE, callback_group=group)
+        sub(JointState, "joint_states", self._on_joints, LATEST, callback_group=group)
+        sub(Bool, "gripper/vacuum", self._on_vacuum, LATEST, callback_group=group)
+        sub(Bool, "estop", self._on_estop, RELIABLE, callback_group=group)
         sub(DiagnosticStatus, "planner/library", self._on_library, LATCHED, callback_group=group)
         sub(JointTrajectory, "planner/trajectory", self._on_plan, RELIABLE, callback_group=group)
         sub(DiagnosticStatus, "planner/status", self._on_plan_status, RELIABLE,
@@ -145,9 +205,13 @@ class TaskNode(Node):
         self._report_pub = self.create_publisher(String, "task/report", LATCHED)
         self._suction = self.create_client(SetBool, "gripper/set_suction", callback_group=group)
         self._runs = 0
+        self.program: BinTransferProgram | None = None
         self._thread: threading.Thread | None = None
         accept_updates(self, PARAMETERS, RUNTIME_PARAMETERS, self._on_parameter)
         self.create_service(Trigger, "task/start", self._on_start, callback_group=group)
+        # Wall clock on purpose: sim time stops with the driver that publishes it.
+        self._driver_timer = self.create_timer(0.1, self._watch_driver, callback_group=group,
+                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         if values["autostart"]:
             self._start_run()
 
@@ -160,6 +224,7 @@ class TaskNode(Node):
             if self._thread is not None and self._thread.is_alive():
                 raise TaskFailed(f"run {self._runs} is still going ({self.program.phase.value})")
             self._runs += 1
+            self._run_counts = (self._estop_presses, self.estop_interruptions)
             self.program = BinTransferProgram(self, self.settings)
             self._thread = threading.Thread(target=self._run, name=f"task_run_{self._runs}",
                                             daemon=True)
@@ -188,10 +253,46 @@ class TaskNode(Node):
         index = {n: i for i, n in enumerate(msg.name)}
         v = np.array([msg.velocity[index[n]] if len(msg.velocity) == len(msg.name) else 0.0
                       for n in self.arm.joint_names])
-        self._notify(lambda: setattr(self, "_joint", (time_to_seconds(msg.header.stamp), q, v)))
+        stamp_s = time_to_seconds(msg.header.stamp)
+
+        def update():
+            self._joint = (stamp_s, q, v)
+            self._last_joint_wall_s = time.monotonic()
+            if self._driver_silent:
+                self._driver_silent = False
+                self.driver_losses[-1] = (self.driver_losses[-1][0], stamp_s)
+                self.get_logger().warning("joint states are back: the driver is up again")
+                if self.program is not None:  # said at once, not at the next phase
+                    self.report_phase(self.program.phase.value, self.program)
+        self._notify(update)
+
+    def _watch_driver(self) -> None:
+        """Timer (wall clock): a driver silent for DRIVER_SILENT_S halts the task."""
+        def update():
+            if self._driver_silent or self._last_joint_wall_s is None:
+                return
+            silent_s = time.monotonic() - self._last_joint_wall_s
+            if silent_s > DRIVER_SILENT_S:
+                self._driver_silent = True
+                self._halts += 1
+                self.driver_losses.append((self.now_s(), None))
+                self.get_logger().error(f"no joint states for {silent_s:.2f} s: the driver is "
+                                        "down; sending nothing until it is back")
+                if self.program is not None:
+                    self.report_phase(self.program.phase.value, self.program)
+        self._notify(update)
 
     def _on_vacuum(self, msg):
         self._notify(lambda: setattr(self, "_vacuum", bool(msg.data)))
+
+    def _on_estop(self, msg):
+        def update():
+            pressed = bool(msg.data)
+            if pressed and not self._estop:
+                self._estop_presses += 1
+                self._halts += 1
+            self._estop = pressed
+        self._notify(update)
 
     def _on_library(self, msg):
         values = {v.key: v.value for v in msg.values}
@@ -222,10 +323,12 @@ class TaskNode(Node):
 
     # --- CellIo: time, state ----------------------------------------------------------------
     def _wait(self, predicate, timeout_s: float, what: str):
-        """Wait (sim time) for ``predicate``; TaskFailed when the deadline passes."""
+        """Wait (sim time) for ``predicate``; TaskFailed when the deadline passes. Time with the
+        e-stop pressed does not count: everything waits for the release."""
         deadline = None
         wall_deadline = time.monotonic() + max(timeout_s * 20, 30.0)  # a stopped clock
         with self._condition:
+            last_s = None
             while not self._stop.is_set():
                 result = predicate()
                 if result:
@@ -233,12 +336,92 @@ class TaskNode(Node):
                 now = self._joint[0] if self._joint else None
                 if now is not None:
                     deadline = deadline if deadline is not None else now + timeout_s
+                    if self._halted() and last_s is not None:
+                        deadline += now - last_s
+                    last_s = now
                     if now > deadline:
                         break
-                if time.monotonic() > wall_deadline:
+                if self._halted():
+                    wall_deadline = time.monotonic() + max(timeout_s * 20, 30.0)
+                elif time.monotonic() > wall_deadline:
                     break
                 self._condition.wait(0.05)
         raise TaskFailed(f"waited {timeout_s} s (sim) for {what}")
+
+    def _wait_answer(self, answered, publisher, who: str, resend, timeout_s: float, what: str,
+                     sent_to: frozenset | None = None):
+        """``_wait`` for an answer from node ``who`` behind ``publisher``, sending the request
+        again when it may have died with a node that crashed (the launcher respawns it):
+        - another ``who`` subscribed than the ones the request was sent to (``sent_to``, the
+          subscription ids when it was published; a respawned node, and DDS lists a killed one
+          until its lease runs out): send again at once. Compared with the ids at sending, not
+          at the start of the wait: a request sent to a dead node is often waited on only after
+          its successor has subscribed;
+        - ``who`` left the graph: wait for it to subscribe again (PEER_RETURN_TIMEOUT_S, wall
+          clock), then send again;
+        - no answer by the deadline: send again, at most REQUEST_RESENDS times (a slow node
+          answers twice; the second answer is never read).
+        Each sending starts the deadline again. TaskFailed when the last deadline passes or the
+        node does not come back."""
+        peer = AnsweringPeer(lambda: self._subscriber_ids(publisher, who), sent_to,
+                             PEER_CHECK_S)
+
+        def answered_or_changed():
+            return answered() or peer.event()
+        resends = 0
+        rejoined = False  # the last sending went to a node that had just (re)joined
+        while True:
+            try:
+                result = self._wait(answered_or_changed,
+                                    min(REJOIN_RETRY_S, timeout_s) if rejoined else timeout_s,
+                                    what)
+            except TaskFailed:
+                if rejoined and not self._stop.is_set():
+                    rejoined = False
+                    self.get_logger().info(f"no answer yet from the rejoined {who}; sending "
+                                           f"{what} once more")
+                    resend()
+                    continue
+                if resends >= REQUEST_RESENDS or self._stop.is_set():
+                    raise
+                resends += 1
+                self.get_logger().warning(f"no answer from {who} to {what} in {timeout_s} s; "
+                                          f"sending it again ({resends} of {REQUEST_RESENDS})")
+                self.unanswered[who] = self.unanswered.get(who, 0) + 1
+                resend()
+                continue
+            if result not in (GONE, RETURNED):
+                return result
+            self.peer_losses[who] = self.peer_losses.get(who, 0) + 1
+            if result == GONE:
+                self.get_logger().warning(f"{who} left the graph while {what} was pending; "
+                                          f"waiting up to {PEER_RETURN_TIMEOUT_S:.0f} s for it")
+                self._wait_for_subscriber(publisher, who)
+            self.get_logger().info(f"{who} (re)joined the graph; sending {what} again")
+            rejoined = True
+            peer.clear()
+            resend()
+
+    def _subscriber_ids(self, publisher, who: str) -> frozenset:
+        """Endpoint ids of the subscriptions of nodes named ``who`` on ``publisher``'s topic."""
+        return frozenset(tuple(info.endpoint_gid) for info in
+                         self.get_subscriptions_info_by_topic(publisher.topic_name)
+                         if info.node_name == who)
+
+    def _subscribers(self, publisher, who: str) -> int:
+        """How many nodes named ``who`` subscribe to ``publisher``'s topic (by name: a recorder
+        that listens to everything does not answer requests)."""
+        return sum(info.node_name == who for info in
+                   self.get_subscriptions_info_by_topic(publisher.topic_name))
+
+    def _wait_for_subscriber(self, publisher, who: str) -> None:
+        deadline_s = time.monotonic() + PEER_RETURN_TIMEOUT_S
+        with self._condition:
+            while not self._subscribers(publisher, who):
+                if self._stop.is_set() or time.monotonic() > deadline_s:
+                    raise TaskFailed(f"{who} did not come back within "
+                                     f"{PEER_RETURN_TIMEOUT_S:.0f} s")
+                self._condition.wait(PEER_CHECK_S)
 
     def now_s(self) -> float:
         return self._joint[0] if self._joint else 0.0
@@ -256,11 +439,14 @@ class TaskNode(Node):
         return self._named
 
     def wait_ready(self) -> dict:
-        self._wait(lambda: self._joint is not None and self._detect_pub.get_subscription_count()
-                   > 0 and self._suction.service_is_ready(), 60.0,
-                   "joint states, perception and the gripper")
-        # The first call over a fresh service connection is slow: make it before it matters.
-        self.set_suction(False, timeout_s=30.0)
+        self._wait(lambda: self._joint is not None and self._vacuum is not None
+                   and self._detect_pub.get_subscription_count() > 0
+                   and self._suction.service_is_ready(), 60.0,
+                   "joint states, the vacuum signal, perception and the gripper")
+        # The first call over a fresh service connection is slow: make it before it matters,
+        # and keep what the cup holds (a restarted task node finds the arm holding an object
+        # in transit; switching the suction off here would drop it between the bins).
+        self.set_suction(self._vacuum, timeout_s=30.0)
         # Both bins seen once: the planner builds its motion library where they really are.
         for bin_name in self.cell.bins:
             self.request_detection(self.now_s(), bin_name)
@@ -282,7 +468,11 @@ class TaskNode(Node):
                                    [np.zeros(self.arm.dof)] * 2)
         msg.header.stamp, msg.header.frame_id = self._stamp(), options
         key = stamp_key(msg.header.stamp)
-        self._notify(lambda: self._plans.setdefault(key, {}).update(requested_s=self.now_s()))
+        sent_to = self._subscriber_ids(self._joint_request_pub, "planner_node")
+        self._notify(lambda: self._plans.setdefault(key, {}).update(
+            requested_s=self.now_s(), request=("joint", np.array(goal, dtype=float)),
+            options=options, resend=lambda: self._joint_request_pub.publish(msg),
+            sent_to=sent_to))
         self._joint_request_pub.publish(msg)
         return key
 
@@ -296,9 +486,14 @@ class TaskNode(Node):
         state.name = list(self.arm.joint_names)
         state.position = [float(v) for v in start]
         key = stamp_key(stamp)
-        self._notify(lambda: self._plans.setdefault(key, {}).update(requested_s=self.now_s()))
-        self._waypoints_pub.publish(waypoints)
-        self._start_pub.publish(state)
+        def send():
+            self._waypoints_pub.publish(waypoints)
+            self._start_pub.publish(state)
+        sent_to = self._subscriber_ids(self._joint_request_pub, "planner_node")
+        self._notify(lambda: self._plans.setdefault(key, {}).update(
+            requested_s=self.now_s(), request=("cartesian", [np.array(p) for p in poses]),
+            options=options, resend=send, sent_to=sent_to))
+        send()
         return key
 
     def wait_plan(self, key: str, timeout_s: float) -> Plan:
@@ -306,21 +501,28 @@ class TaskNode(Node):
             entry = self._plans.get(key, {})
             status = entry.get("status")
             return status is not None and (status["result"] != "ok" or "msg" in entry)
+        def resend():
+            with self._condition:
+                send = self._plans.get(key, {}).get("resend")
+            if send is not None:
+                send()
         try:
-            self._wait(answered, timeout_s, f"plan {key}")
+            with self._condition:
+                sent_to = self._plans.get(key, {}).get("sent_to")
+            self._wait_answer(answered, self._joint_request_pub, "planner_node", resend,
+                              timeout_s, f"plan {key}", sent_to)
         except TaskFailed as error:
             return Plan(True, str(error))
         with self._condition:
             entry = self._plans.pop(key)
-            # Answers never read (a fallback not needed, a lift planned again, someone else's
-            # request) are dropped once they are old, so the store stays small.
-            horizon_s = self.now_s() - STORE_HORIZON_S
-            for old in [k for k, e in self._plans.items()
-                        if e.get("requested_s", 0.0) < horizon_s]:
+            for old in expired({k: e.get("requested_s", 0.0) for k, e in self._plans.items()},
+                               {k for k, e in self._plans.items() if "status" in e},
+                               self.now_s()):
                 del self._plans[old]
         status = entry["status"]
         times = {"requested_s": entry.get("requested_s", 0.0),
-                 "answered_s": entry.get("answered_s", 0.0)}
+                 "answered_s": entry.get("answered_s", 0.0),
+                 "request": entry.get("request", ()), "options": entry.get("options", "")}
         if status["result"] != "ok":
             return Plan(True, status.get("reason", "failed"), **times)
         msg = entry["msg"]
@@ -331,15 +533,29 @@ class TaskNode(Node):
     # --- CellIo: motion ---------------------------------------------------------------------
     def start(self, plan: Plan) -> None:
         """Send ``plan`` to start on receipt, once the arm has settled onto its first point
-        (a loaded arm can lag its last setpoint by about the driver's start tolerance)."""
+        (a loaded arm can lag its last setpoint by about the driver's start tolerance). Never
+        while the e-stop is pressed."""
+        if self._halted():
+            self._wait_release()
+        plan.presses_at_start = self._halts
         first = np.array(plan.msg.points[0].positions)
 
         def settled():
             return float(np.max(np.abs(self._joint[1] - first))) < SETTLED_RAD
         try:
             self._wait(settled, SETTLE_WAIT_S, "the arm to settle on the next start")
-        except TaskFailed:
-            pass  # the driver decides: it rejects a start beyond its tolerance
+        except TaskFailed:  # the driver decides: it rejects a start beyond its tolerance
+            offset = np.abs(self._joint[1] - first)
+            self.get_logger().warning(
+                f"sending a trajectory (planned for {stamp_key(plan.msg.header.stamp)}) whose "
+                f"start is {offset.max():.4f} rad from the arm (joint {int(offset.argmax()) + 1})"
+                f"; first point {np.round(first, 4).tolist()}, arm "
+                f"{np.round(self._joint[1], 4).tolist()}")
+        last = np.array(plan.msg.points[-1].positions)
+        self.get_logger().info(
+            f"sending plan {stamp_key(plan.msg.header.stamp)}: {len(plan.msg.points)} points, "
+            f"{plan.duration_s:.3f} s, tool z {self.tool_pose(first)[2, 3]:.3f} -> "
+            f"{self.tool_pose(last)[2, 3]:.3f} m")
         plan.msg.header.stamp = seconds_to_time(0.0)  # start on receipt
         plan.sent_s = self.now_s()
         self._trajectory_pub.publish(plan.msg)
@@ -347,10 +563,16 @@ class TaskNode(Node):
     def wait_arrival(self, plan: Plan, contact: bool = False) -> np.ndarray:
         """MoveIt's execution monitoring: at the goal by 1.1 x duration + 0.5 s. A move into
         contact ends where the object stops it: then it has arrived once it has come to rest
-        after its duration."""
+        after its duration. A move an e-stop stopped is, after the release, planned again from
+        where the arm stands to the same goal and run (the driver never resumes the old one)."""
         end_s = plan.sent_s + plan.duration_s
 
+        def interrupted():
+            return self._halts != plan.presses_at_start
+
         def arrived():
+            if interrupted():
+                return True
             state = self._joint
             if state is None or state[0] < end_s:
                 return False
@@ -363,6 +585,23 @@ class TaskNode(Node):
             self._wait(arrived, 1.1 * plan.duration_s + 0.5, "the arm at the trajectory's goal")
         except TaskFailed as error:
             raise ExecutionFailed(str(error)) from None
+        if interrupted():
+            self.estop_interruptions += 1
+            self.get_logger().warning("e-stop or driver loss: the move stopped; waiting for "
+                                      "the release")
+            self._wait_release()
+            if float(np.max(np.abs(self.current_q() - plan.final_q))) < ARRIVAL_TOLERANCE_RAD:
+                return self.current_q()  # it had arrived when the e-stop came
+            if not plan.request:
+                raise ExecutionFailed("stopped by the e-stop, and no request to plan again")
+            final = self.execute(self._rest_of(plan), contact)
+            if not contact and float(np.max(np.abs(final - plan.final_q))) > \
+                    ARRIVAL_TOLERANCE_RAD:
+                # A straight line to the same tool pose may end in another posture of the
+                # redundant arm: end where the program planned the next move from.
+                final = self.execute(self._rest_of(dataclasses.replace(
+                    plan, request=("joint", plan.final_q))))
+            return final
         return self.current_q()
 
     def wait_rest(self, timeout_s: float) -> None:
@@ -376,6 +615,35 @@ class TaskNode(Node):
     def execute(self, plan: Plan, contact: bool = False) -> np.ndarray:
         self.start(plan)
         return self.wait_arrival(plan, contact)
+
+    def _halted(self) -> bool:
+        return self._estop or self._driver_silent
+
+    def _wait_release(self) -> None:
+        """While the e-stop is pressed or the driver is silent: nothing is sent; returns once
+        both are over, the arm at rest."""
+        with self._condition:
+            while self._halted() and not self._stop.is_set():
+                self._condition.wait(0.05)
+        self.wait_rest(2.0)
+
+    def _rest_of(self, plan: Plan) -> Plan:
+        """``plan``'s goal planned again from where the arm stopped (after an e-stop)."""
+        kind, goal = plan.request
+        options = plan.options.replace("start=current", "start=planned")
+        for attempt in range(3):
+            if kind == "joint":
+                key = self.plan_joint(self.current_q(), goal, options)
+            else:  # the straight line to the last waypoint, else through all of them
+                key = self.plan_cartesian(self.current_q(), goal[-1:] if attempt == 0 else goal,
+                                          options)
+            rest = self.wait_plan(key, self.settings.plan_timeout_s)
+            if not rest.failed:
+                return rest
+            if self._halted():  # pressed again meanwhile
+                self._wait_release()
+        raise ExecutionFailed(f"after the e-stop, the rest of the move cannot be planned: "
+                              f"{rest.reason}")
 
     # --- CellIo: suction --------------------------------------------------------------------
     def set_suction(self, on: bool, timeout_s: float = SUCTION_DEADLINE_S,
@@ -398,7 +666,7 @@ class TaskNode(Node):
                                           f"{timeout_s / attempts:.1f} s, calling again")
 
     def vacuum(self) -> bool:
-        return self._vacuum
+        return bool(self._vacuum)
 
     def wait_vacuum(self, value: bool, timeout_s: float) -> bool:
         try:
@@ -414,24 +682,45 @@ class TaskNode(Node):
         # keep two requests made in the same joint-state period apart.
         header.stamp = seconds_to_time(not_before_s + (next(self._counter) % 1000) * 1e-6)
         header.frame_id = bin_name
+        key = stamp_key(header.stamp)
+        sent_to = self._subscriber_ids(self._detect_pub, "perception_node")
+        with self._condition:
+            self._detect_requests[key] = (header, sent_to)
+            for old in expired({k: float(k) for k in self._detect_requests}, self._detections,
+                               not_before_s):
+                del self._detect_requests[old]  # requests nobody waited for (the bins at start)
         self._detect_pub.publish(header)
-        return stamp_key(header.stamp)
+        return key
 
     def wait_detection(self, key: str, timeout_s: float) -> Detection:
         """Perception's answer to ``key``, taken out of the store; results of frames long
         before it that nobody claimed are dropped, so the store stays small."""
+        with self._condition:
+            header, sent_to = self._detect_requests.get(key, (None, None))
+
+        def resend():  # the same request: the frame must still be newer than its stamp
+            if header is not None:
+                self._detect_pub.publish(header)
         try:
-            status = self._wait(lambda: self._detections.get(key), timeout_s,
-                                f"detection {key}")
+            status = self._wait_answer(lambda: self._detections.get(key), self._detect_pub,
+                                       "perception_node", resend, timeout_s, f"detection {key}",
+                                       sent_to)
         except TaskFailed as error:  # no answer by the deadline: a failed look, not a crash
             return Detection("error", str(error), [], [], float(key), 0.0)
         finally:
             with self._condition:
                 self._detections.pop(key, None)
+                self._detect_requests.pop(key, None)
         times = {"requested_s": float(key), "answered_s": status["answered_s"]}
         if status["result"] == "error":
             return Detection("error", status.get("reason", ""), [], [], **times)
         stamp = round(float(status["image_stamp_s"]), 6)
+        if stamp < float(key) - 1e-6:  # perception promises a newer frame; held to it here
+            self.get_logger().error(f"detection {key}: computed from a frame of {stamp:.6f} s, "
+                                    "older than the request; not used")
+            return Detection("error", f"stale frame ({stamp:.6f} s < request {key} s)", [], [],
+                             image_stamp_s=stamp, **times)
+        times["image_stamp_s"] = stamp
         try:
             self._wait(lambda: stamp in self._latest_picks and (
                 stamp in self._latest_objects or status["objects"] == "0"), 5.0,
@@ -474,6 +763,8 @@ class TaskNode(Node):
                                "attempts": len(program.picks),
                                "failed_attempts": program.failed_attempts,
                                "mode": program.settings.mode, "run": self._runs,
+                               "estop": "pressed" if self._estop else "released",
+                               "driver": "silent" if self._driver_silent else "ok",
                                "sim_time_s": f"{self.now_s():.3f}"})))
 
     def _run(self) -> None:
@@ -493,7 +784,14 @@ class TaskNode(Node):
             "picks": [vars(p) for p in program.picks],
             "motion": program.motion_intervals, "sensing": program.sensing_intervals,
             "planning": program.planning_intervals, "start_s": program.start_s,
+            "detections": program.detections, "peer_losses": dict(self.peer_losses),
+            "requests_sent_again": dict(self.unanswered),
+            "put_back_at_start": program.put_back_at_start,
+            "driver_losses": list(self.driver_losses),
+            "stirs": [vars(r) for r in program.stir_records],
             "end_s": self.now_s(),
+            "estop_presses": self._estop_presses - self._run_counts[0],
+            "estop_interruptions": self.estop_interruptions - self._run_counts[1],
         }
         self._report_pub.publish(String(data=json.dumps(report, default=float)))
         self.report_phase("done" if not reason.startswith("failed") else "failed", program)

@@ -7,6 +7,9 @@ No rclpy here: the program runs on its own thread and talks to the cell through 
                                                        │yes
     RETURN <─ RAISE <─ RELEASE (suction off) <─ PLACE <─ TRANSFER <─ LIFT
 
+    SENSE, objects seen but none pickable three looks in a row ─> STIR (a slow push through
+    the clutter, at most max_stirs times a run) ─> SENSE; after that the run stops.
+
 Async mode (the warehouse pipeline's overlap): the transfer, placing and return motions are
 requested while the arm descends; once the arm carrying object k is well out of the source
 camera's view (most of the way through the transfer), the source bin is sensed and object
@@ -20,6 +23,7 @@ the same. Every pick records when the arm moved and when it waited, and for what
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -28,19 +32,32 @@ import numpy as np
 from cell_core.errors import CellError
 from task_node.grasp import (
     along_tool_z,
+    footprint_in_tool,
     held_box_in_tool,
     keep_yaw,
     object_at,
     toward_vertical,
     turned_about_z,
 )
+from task_node.placement import LetGo, PlaceChoice, choose_place, footprint_axis_world
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
-PILE_CLEARANCE_M = 0.02  # a placed object's bottom this far above the pile under it
+TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.tool_link_names)
+UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blocked or unreachable
+# A placed object's bottom this far above the pile under it: the lowering runs at full speed,
+# and a pile higher than seen by more than this is hit at up to 1 m/s, which sent lying cans
+# out of the bin (4 cm: a drop that keeps them in).
+PILE_CLEARANCE_M = 0.04
 PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement,
 PLACED_MIN_RISE_M = 0.01  # ... or the pile where it was let go must rise this much
+ALREADY_THERE_RAD = 1e-3  # a start this close to above_source needs no move there (a restart)
+POSTURE_RAD = 0.003  # a move planned to end this close to a named configuration ends on it
+# (a lift along the line it came down ends within 0.0005 rad; the driver allows 0.01)
+PUT_BACK_SPEED = 0.3  # of the joint limits: lowering an object nobody measured into contact
+RISE_FIRST_BELOW_M = 0.02  # holding at a restart with the cup this far below above_source:
+# rise straight up before the move that carries the held envelope
 
 
 class Phase(enum.Enum):
@@ -56,6 +73,7 @@ class Phase(enum.Enum):
     RAISE = "raise"
     RETURN = "return"
     RETREAT = "retreat"
+    STIR = "stir"
     DONE = "done"
     FAILED = "failed"
 
@@ -85,14 +103,40 @@ class TaskSettings:
     max_attempts_per_object: int = 3
     empty_detections_to_stop: int = 2
     unpickable_detections_to_stop: int = 3  # looks in a row with objects but no pick
+    max_stirs: int = 3  # recovery pushes through the clutter before a run gives up
+    stir_speed: float = 0.15  # of the joint limits: a push, not a throw
+    stir_half_length_m: float = 0.08  # the push runs this far either side of the object
+    stir_depth_m: float = 0.02  # below the object's centre height [m]
     motion_retries: int = 2  # a refused or late move is planned again from where the arm is
     max_detection_errors: int = 3  # perception errors in a row before the task gives up
     time_limit_s: float = 900.0  # scene time limit [s of sim time]
     plan_timeout_s: float = 10.0
     detect_timeout_s: float = 10.0
     target_rim_z_m: float = 0.17  # world height of the target bin's rim [m]
+    # The target bin's smallest inner length and width (nominal less the scene spread) [m]
+    target_inner_size_m: tuple[float, float] = (0.41, 0.29)
+    place_wall_margin_m: float = 0.02  # a placed footprint's clearance from the walls [m]
+    # ... where the object will stand above the rim, if any spot allows it [m]
+    place_high_wall_margin_m: float = 0.06
+    # Farthest a placement lies from the slot it is lowered from: the whole bin from its centre
+    # (a library of one slot per bin, as the tests build; at 12 cm, placements there were kept
+    # to the middle, piled up above the rim and fell off). A spot inside the walls is reached on
+    # a straight diagonal that stays inside them; the nearest slot is taken [m].
+    place_reach_m: float = 0.25
     place_clearance_m: float = 0.03  # held object's bottom above the rim at release [m]
     largest_extent_m: float = 0.25  # how far a held object no one measured may hang [m]
+    # A heavy object: its weight more than this share of the cup's holding force. Its lift,
+    # transfer and lowering run at heavy_speed of the joint limits (a shoe box, 0.6 kg on a
+    # 40 N cup, was torn off by the peel moment at the lift's and the transfer's peak
+    # accelerations and fell out of the source bin) [1].
+    heavy_load_fraction: float = 0.12
+    heavy_speed: float = 0.5
+    cup_holding_force_n: float = 40.0
+    object_masses_kg: tuple[tuple[str, float], ...] = ()  # the catalogue's (name, mass)
+    # Where each bin's inside surely is, whatever the scene's spread: (name, centre x, centre y,
+    # yaw [rad], half length, half width, rim z) [m]. A restarted task node that finds the cup
+    # in one, holding an object, no higher than place_clearance_m above its rim, lets go there.
+    bin_insides: tuple[tuple[str, float, float, float, float, float, float], ...] = ()
     target_view_clear_fraction: float = 0.7  # of the return, before the target view is clear
 
 
@@ -107,6 +151,9 @@ class PickRecord:
     waits: list = field(default_factory=list)  # (for what, start_s, end_s)
     ideal_s: float = 0.0  # sum of the planner's time-optimal durations of its motions
     placement: str = ""  # what the target camera saw after the release
+    place_spot: str = ""  # where it was to go: slot, tool x y and the support there [m]
+    target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
+    note: str = ""  # why a pick could not be planned, or a recovery did not happen
 
 
 class BinTransferProgram:
@@ -118,11 +165,16 @@ class BinTransferProgram:
         self.transferred = 0
         self.failed_attempts = 0
         self.stop_reason = ""
+        self.put_back_at_start = ""  # held an object at start: how it was put back, and where
+        self.stir_records: list[PickRecord] = []  # recovery pushes through the clutter
         self.start_s = 0.0  # sim time the run began
         self.motion_intervals: list[tuple[float, float, str]] = []
         self.sensing_intervals: list[tuple[float, float]] = []
+        # (request's sim time, sim time of the frame used or None, result) per detection read
+        self.detections: list[tuple[float, float | None, str]] = []
         self.planning_intervals: list[tuple[float, float]] = []
         self._placed_area: dict[str, float] = {}  # footprint placed under each target slot
+        self._unseen_placements: list[LetGo] = []  # the target camera has not seen them yet
         self._placement_pending = None  # (record, detection key) of the last placement
         self._target_occupied_px: int | None = None
         self._target_heights = None  # HeightGrid of the target bin, from its last look
@@ -176,13 +228,13 @@ class BinTransferProgram:
             self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
             return self.io.current_q()
 
-    def _execute_replanning(self, plan, replan, label: str, record: PickRecord) -> None:
+    def _execute_replanning(self, plan, replan, label: str, record: PickRecord):
         """Run ``plan`` (None: plan it now). A move the driver refused, or that did not end
         in time, is planned again from where the arm rests (``replan()`` returns the planner
         key; it sends the task's own fresh joint state as the start, so a planner busy with
         other work does not judge it stale) up to ``motion_retries`` times: near contact an
         arm can creep after a plan was made from its position, and the driver rightly refuses
-        a start that far off."""
+        a start that far off. Returns the plan that ran."""
         for attempt in range(self.settings.motion_retries + 1):
             if plan is None:
                 self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
@@ -194,11 +246,25 @@ class BinTransferProgram:
                 continue
             try:
                 self._execute(plan, label, record)
-                return
+                return plan
             except ExecutionFailed:
                 if attempt == self.settings.motion_retries:
                     raise
                 plan = None
+
+    def _onto(self, named_q, ran, options: str, label: str, record: PickRecord) -> None:
+        """After ``ran``, a straight tool line to the pose of the named configuration
+        ``named_q``: where the redundant arm ended it in another posture (a lift or raise
+        planned again, from where the cup stopped short or, without the held body, from where
+        the arm rested), a small joint move onto ``named_q``,
+        which the next motion was planned from. Without it the driver refused that motion's
+        start (CI, planner_node-1: 0.079 rad off on joint 3) and the run failed."""
+        final_q = getattr(ran, "final_q", None)
+        if final_q is None or float(np.max(np.abs(np.asarray(final_q) - named_q))) <= \
+                POSTURE_RAD:
+            return
+        self._execute_replanning(None, lambda: self.io.plan_joint(
+            self.io.current_q(), named_q, options), label, record)
 
     def _sense(self, not_before_s: float, bin_name: str = "source"):
         return self.io.request_detection(not_before_s, bin_name)
@@ -208,6 +274,8 @@ class BinTransferProgram:
         detection = self.io.wait_detection(key, self.settings.detect_timeout_s)
         ended = self.io.now_s()
         self.sensing_intervals.append((detection.requested_s, detection.answered_s or ended))
+        self.detections.append((detection.requested_s, detection.image_stamp_s,
+                                detection.result))
         if record is not None and ended - started > 1e-3 and not self.io.arm_moving():
             record.waits.append(("sensing", started, ended))
         return detection
@@ -220,15 +288,27 @@ class BinTransferProgram:
         start_s = self.start_s = io.now_s()
         first = PickRecord(0, started_s=start_s)
         self._enter(Phase.STARTING, first)
-        # From where the arm stands (the driver checks it is still there when it runs).
-        self._execute_replanning(
-            None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
-            "to source", first)
+        if io.vacuum():  # started again while the arm holds an object (a task node crash)
+            self._put_back_held(above_source, first)
+        elif float(np.max(np.abs(io.current_q() - above_source))) > ALREADY_THERE_RAD:
+            # From where the arm stands (the driver checks it is still there when it runs).
+            self._execute_replanning(
+                None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
+                "to source", first)
+        # The target bin as it is before the first placement: a bin that is not empty, or one
+        # the first object is put into the middle of, is full early. Read before the source is
+        # asked for: perception's picks and objects are matched to an answer by the frame's
+        # stamp, and both cameras take their frames at the same instants.
+        self._placement_pending = (first, self._sense(io.now_s(), "target"))
+        self._check_placement()
         detection_key = self._sense(io.now_s())
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
         attempts_by_object: dict[str, int] = {}
         index = 0
-        planned_descend = None  # (plan key, pick, object) planned ahead in async mode
+        planned_descend = None  # (plan key, pick, object, detection) planned ahead in async
+        # A detection to choose from again: no descend could be planned to its best pick and
+        # the arm has not moved since, so what it saw still holds.
+        still_valid = None
         while True:
             if io.now_s() - start_s > settings.time_limit_s:
                 self.stop_reason = f"scene time limit {settings.time_limit_s:.0f} s"
@@ -238,7 +318,10 @@ class BinTransferProgram:
             self.picks.append(record)
             self._enter(Phase.SENSE, record)
             if planned_descend is None:
-                detection = self._wait_detection(detection_key, record)
+                if still_valid is not None:
+                    detection, still_valid = still_valid, None
+                else:
+                    detection = self._wait_detection(detection_key, record)
                 if detection.result == "empty":
                     empty_in_a_row += 1
                     if empty_in_a_row >= settings.empty_detections_to_stop:
@@ -267,23 +350,29 @@ class BinTransferProgram:
                         detection_key = self._sense(io.now_s())  # another frame, another fit
                         index -= 1
                         continue
+                    # Move the clutter, then look again.
+                    if len(self.stir_records) < settings.max_stirs:
+                        self._stir(detection, above_source, index)
+                        attempts_by_object.clear()  # what failed before lies elsewhere now
+                        unpickable_in_a_row = 0
+                        detection_key = self._sense(io.now_s())
+                        continue
                     self.stop_reason = (
                         f"nothing pickable left: {detection.reason or detection.result} "
-                        f"(not picked: {detection.rejected or 'none'})")
+                        f"(not picked: {detection.rejected or 'none'}; "
+                        f"{len(self.stir_records)} stirs)")
                     break
                 unpickable_in_a_row = 0
                 pick, seen = choice
                 self._enter(Phase.PLAN_DESCEND, record)
                 descend_key = self._request_descend(above_source, pick)
             else:
-                descend_key, pick, seen = planned_descend
+                descend_key, pick, seen, detection = planned_descend
                 planned_descend = None
                 self._enter(Phase.PLAN_DESCEND, record)
             record.object_name = seen.name if seen else "unknown"
             descend = self._wait_plan(descend_key, record, "descend")
-            for turn_deg in (() if not descend.failed else YAW_RETRIES_DEG):
-                # The cup is round: the same pick turned about its axis may be reachable
-                # where a wrist joint limit stopped the first (a joint 7 near its end).
+            for turn_deg in (retry_turns_deg(descend.reason) if descend.failed else ()):
                 pick = self._pick_poses(pick["pose"], turn_deg)
                 descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                           "descend")
@@ -291,39 +380,62 @@ class BinTransferProgram:
                     break
             if descend.failed:
                 record.result = "plan_failed"
-                attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
+                record.note = f"descend: {descend.reason}"
                 self.failed_attempts += 1
                 self._close(record)
+                if UNREACHABLE in descend.reason:
+                    # No straight approach from above the bin, every cup turn tried: asking
+                    # again after another look gives the same answer until the pile changes
+                    # (a stir clears the count). The next pick of the same look, at once.
+                    attempts_by_object[_key(pick)] = settings.max_attempts_per_object
+                    still_valid = detection
+                    continue
+                attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
                 detection_key = self._sense(io.now_s())
                 continue
             box = held_box_in_tool(seen, pick["contact"]) if seen else (
                 settings.largest_extent_m, settings.largest_extent_m, settings.largest_extent_m)
-            held = "box:{:.3f},{:.3f},{:.3f}".format(*box) if seen else "envelope"
+            # Its outline about the cup's axis: (length, width, yaw from the tool's x). The
+            # planner checks that box, turned by the yaw (smaller than its box in tool axes,
+            # which for a box held askew hit the walls where the outline fits).
+            footprint = footprint_in_tool(seen, pick["contact"]) if seen else (
+                box[0], box[1], 0.0)
+            length, width, yaw_rad = footprint
+            held = (f"box:{length:.3f},{width:.3f},{box[2]:.3f},{math.degrees(yaw_rad):.1f}"
+                    if seen else "envelope")
+            # Lift, transfer and lowering of a heavy object at heavy_speed of the limits.
+            pace = f";speed={settings.heavy_speed}" if seen is not None and \
+                self._heavy(seen.name) else ""
             # Ahead of time in both modes: these do not depend on what the cameras see.
-            lift_key = io.plan_cartesian(descend.final_q,
-                                         [pick["pre"], io.tool_pose(above_source)],
-                                         f"held={held};start=planned")
+            lift_path = [pick["pre"], io.tool_pose(above_source)]
+            lift_key = io.plan_cartesian(descend.final_q, lift_path,
+                                         f"held={held};start=planned{pace}")
             self._check_placement(wait=False)  # the target's latest heights, if they are in
-            place_radius_m = 0.5 * float(np.hypot(box[0], box[1]))
-            slot, pile_z_m = self._place_slot(named, place_radius_m)
+            place_radius_m = 0.5 * float(np.hypot(footprint[0], footprint[1]))
+            spot = self._place_spot(named, box, footprint)
+            slot = spot.slot
+            record.place_spot = "{} {:+.3f} {:+.3f} turn {:+.0f} deg support {}; held {}".format(
+                slot, *spot.xy_world, math.degrees(spot.turn_rad),
+                "unknown" if spot.support_z_m is None else f"{spot.support_z_m:.3f}",
+                "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
+                else "unmeasured")
             if settings.mode == "async":
                 transfer_key, place_keys, return_key = self._request_place(
-                    above_source, slot, named, held, box[2], pile_z_m)
+                    above_source, spot, named, held, box[2], pace)
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
             at_contact = self._execute_into_contact(descend, "descend", record)
+            if float(np.max(np.abs(at_contact - descend.final_q))) > CONTACT_REPLAN_RAD:
+                # The object stopped the cup short of the planned contact: lift from there,
+                # planned while the seal forms.
+                lift_key = io.plan_cartesian(at_contact, lift_path,
+                                             f"held={held};start=planned{pace}")
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
             lift = self._wait_plan(lift_key, record, "lift")
-            if float(np.max(np.abs(at_contact - descend.final_q))) > CONTACT_REPLAN_RAD:
-                # The object stopped the cup short of the planned contact: lift from there.
-                lift = self._wait_plan(io.plan_cartesian(
-                    io.current_q(), [pick["pre"], io.tool_pose(above_source)],
-                    f"held={held};start=planned"), record, "lift")
             if lift.failed:  # lift without the held body: the check is then the arm's only
                 lift = self._wait_plan(io.plan_cartesian(
-                    io.current_q(), [pick["pre"], io.tool_pose(above_source)],
-                    "start=planned"), record, "lift")
+                    io.current_q(), lift_path, f"start=planned{pace}"), record, "lift")
             if not sealed:
                 self._enter(Phase.RETREAT, record)
                 io.set_suction(False)
@@ -338,12 +450,14 @@ class BinTransferProgram:
             self._enter(Phase.LIFT, record)
             if lift.failed:
                 raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
-            self._execute_replanning(lift, lambda pre=pick["pre"]: io.plan_cartesian(
-                io.current_q(), [pre, io.tool_pose(above_source)], "start=planned"),
-                "lift", record)
+            lifted = self._execute_replanning(
+                lift, lambda path=lift_path, pace=pace: io.plan_cartesian(
+                    io.current_q(), path, f"start=planned{pace}"), "lift", record)
+            self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
+                       record)
             if settings.mode != "async":
                 transfer_key, place_keys, return_key = self._request_place(
-                    above_source, slot, named, held, box[2], pile_z_m)
+                    above_source, spot, named, held, box[2], pace)
             transfer = self._wait_plan(transfer_key, record, "transfer")
             if transfer.failed:
                 raise TaskFailed(f"no transfer motion: {transfer.reason}")
@@ -378,16 +492,24 @@ class BinTransferProgram:
                 self.transferred += 1
                 self._placed_area[slot] = self._placed_area.get(slot, 0.0) + (
                     float(np.prod(seen.size_m[:2])) if seen else 0.01)
+                support_z_m = settings.target_rim_z_m if spot.support_z_m is None else \
+                    spot.support_z_m
+                axis = footprint_axis_world(io.tool_pose(named[slot]), footprint[2]) \
+                    if spot.x_axis_world is None else spot.x_axis_world
+                self._unseen_placements.append(LetGo(
+                    record.index, spot.xy_world, axis, footprint[:2],
+                    support_z_m + float(box[2])))
             else:
                 record.result = "dropped"
                 self.failed_attempts += 1
             if not place.failed:
                 self._enter(Phase.RAISE, record)
                 over_slot = io.tool_pose(named[slot])
-                self._execute_replanning(
+                raised = self._execute_replanning(
                     None if raise_key is None else self._wait_plan(raise_key, record, "raise"),
                     lambda over=over_slot: io.plan_cartesian(
                         io.current_q(), [over], "start=planned"), "raise", record)
+                self._onto(named[slot], raised, "start=planned", "raise", record)
             back = self._wait_plan(return_key, record, "return")
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")
@@ -397,7 +519,7 @@ class BinTransferProgram:
                 self._placement_pending = (record, self._sense(
                     io.now_s() + settings.target_view_clear_fraction * back.duration_s,
                     "target"))
-                self._placed_at = (io.tool_pose(named[slot])[:2, 3], place_radius_m)
+                self._placed_at = (spot.xy_world, place_radius_m)
             if settings.mode == "async":
                 planned_descend = self._return_and_plan_next(back, record, detection_key,
                                                              attempts_by_object, above_source)
@@ -411,6 +533,146 @@ class BinTransferProgram:
         self._check_placement()
         self._enter(Phase.DONE)
         return self.stop_reason
+
+    def _stir(self, detection, above_source, index: int) -> None:
+        """Recovery when objects are seen but none can be picked (a box leaning on a wall past
+        the seal's tilt, picks out of reach): a slow straight push through a seen object (the
+        highest first, the next highest at the next stir: ``stir_target``) toward the bin's
+        centre (or away from it, where the wall leaves no room to start),
+        as the puzzle system mixes its pieces, and back over the bin. Recorded in the report's
+        ``stirs``, not as a pick attempt."""
+        io, settings = self.io, self.settings
+        record = PickRecord(index, started_s=io.now_s(), result="stir")
+        self.stir_records.append(record)  # not a pick attempt
+        self._enter(Phase.STIR, record)
+        over = io.tool_pose(above_source)
+        centre_xy = over[:2, 3]
+        if detection.objects:
+            target = stir_target(detection.objects, len(self.stir_records) - 1)
+            record.object_name = target.name
+            target_xy, push_z = target.pose_world[:2, 3], target.pose_world[2, 3]
+        else:  # seen occupied, nothing fitted: through the middle, low
+            target_xy, push_z = centre_xy, settings.target_rim_z_m - 0.08
+        push_z = max(push_z - settings.stir_depth_m, 0.03)
+        toward = centre_xy - target_xy
+        toward = toward / np.linalg.norm(toward) if np.linalg.norm(toward) > 0.03 else \
+            np.array([1.0, 0.0])
+        long, short = settings.stir_half_length_m, 0.4 * settings.stir_half_length_m
+        plan = None
+        # Against a wall there is no room to start behind the object, or to end past it:
+        # each way, the long push, then ones cut short at the start or the end.
+        for direction, (back, ahead) in itertools.product(
+                (toward, -toward), ((long, long), (short, long), (long, short), (short, short))):
+            points = []
+            for xy, z in ((target_xy - back * direction, over[2, 3]),
+                          (target_xy - back * direction, push_z),
+                          (target_xy + ahead * direction, push_z),
+                          (target_xy + ahead * direction, over[2, 3])):
+                pose = over.copy()
+                pose[:2, 3], pose[2, 3] = xy, z
+                points.append(pose)
+            plan = self._wait_plan(io.plan_cartesian(
+                above_source, points, f"start=planned;speed={settings.stir_speed}"), record,
+                "stir")
+            if not plan.failed:
+                break
+        if not plan.failed:
+            self._execute_into_contact(plan, "stir", record)
+            self._execute_replanning(None, lambda: io.plan_joint(
+                io.current_q(), above_source, "start=planned"), "to source", record)
+        else:
+            record.result = "stir_failed"
+            record.note = f"no push could be planned: {plan.reason}"
+        self._close(record)
+
+    def _put_back_held(self, above_source, record: PickRecord) -> None:
+        """The arm holds an object nobody here picked (the task node that did was restarted):
+        carry it over the source bin, lower it until it rests on the pile there, let go, and
+        pick it again like any other. The report says so."""
+        io, settings = self.io, self.settings
+        tool_now, over = io.tool_pose(io.current_q()), io.tool_pose(above_source)
+        inside = self._bin_around(tool_now[:3, 3])
+        if inside is not None:
+            # Killed mid-pick or mid-place, the cup is down in a bin: what it holds, hanging
+            # below the cup, lies between the walls, where it was or just above where it was to
+            # go. Let go right there: carried out and lowered again into a pile it cannot see, a
+            # cereal box met the pile, the seal overloaded, and the cup, still lowering, pressed
+            # into the freed box and flung it out of the bin (CI, task_node-0).
+            io.set_suction(False)
+            io.wait_vacuum(False, settings.release_wait_s)
+            self.put_back_at_start = f"let go where it was, the cup down in the {inside} bin"
+            self._rise_out(above_source, over, record, "rise")
+            self._execute_replanning(None, lambda: io.plan_joint(
+                io.current_q(), above_source, "start=planned"), "to source", record)
+            return
+        if tool_now[2, 3] < over[2, 3] - RISE_FIRST_BELOW_M:
+            # Killed mid-pick or mid-place, the cup is down in a bin: the largest catalogued
+            # object hung under it would reach through the floor, so no plan can start with
+            # that envelope. Out the way it came in: back along the cup's axis, then straight
+            # up to the height above the bins (turning the cup to its attitude there), checked
+            # for the arm alone; across to above the source bin only then, with the envelope.
+            # Where the wrist cannot rise straight, on the diagonal to above the source bin, as
+            # a pick's lift goes.
+            self._rise_out(above_source, over, record, "rise, holding")
+        self._execute_replanning(
+            None, lambda: io.plan_joint(io.current_q(), above_source,
+                                        "held=envelope;start=planned"),
+            "to source, holding", record)
+        # Down into the bin until what it holds rests on the pile (a move into contact, slow:
+        # nobody knows how far it hangs), checked for the arm alone. Released where the
+        # largest catalogued object would clear the rim (as before), a cereal box fell 25 cm
+        # and lay tilted past the seal's reach.
+        low = io.tool_pose(above_source)
+        low[2, 3] = settings.target_rim_z_m + settings.place_clearance_m
+        lower = self._wait_plan(io.plan_cartesian(
+            above_source, [low], f"start=planned;speed={PUT_BACK_SPEED}"), record, "put back")
+        if not lower.failed:
+            self._execute_into_contact(lower, "put back", record)
+        io.set_suction(False)
+        io.wait_vacuum(False, settings.release_wait_s)
+        self.put_back_at_start = "carried over the source bin and lowered onto the pile there"
+        if not lower.failed:
+            self._execute_replanning(None, lambda: io.plan_joint(
+                io.current_q(), above_source, "start=planned"), "rise", record)
+
+    def _rise_out(self, above_source, over, record: PickRecord, label: str) -> None:
+        """From the cup down in a bin: back along the cup's axis, then straight up to the
+        height above the bins (turning the cup to its attitude there), checked for the arm
+        alone; where the wrist cannot rise straight, on the diagonal to above the source bin,
+        as a pick's lift goes."""
+        io = self.io
+
+        def out(then):
+            now = io.tool_pose(io.current_q())
+            return io.plan_cartesian(io.current_q(), [
+                along_tool_z(now, -self.settings.approach_m), then(now)], "start=planned")
+
+        def straight_up(now):
+            up = over.copy()
+            up[:2, 3] = now[:2, 3]
+            return up
+        rise = self._wait_plan(out(straight_up), record, label)
+        self._execute_replanning(None if rise.failed else rise,
+                                 lambda: out(lambda now: over), label, record)
+
+    def _heavy(self, object_name: str) -> bool:
+        """Whether the catalogued ``object_name`` weighs more than heavy_load_fraction of the
+        cup's holding force (unknown names are not)."""
+        mass_kg = dict(self.settings.object_masses_kg).get(object_name, 0.0)
+        return mass_kg * 9.81 > self.settings.heavy_load_fraction * \
+            self.settings.cup_holding_force_n
+
+    def _bin_around(self, tool_xyz_world) -> str | None:
+        """The bin the cup is down in: ``tool_xyz_world`` over its sure inside and no higher
+        than place_clearance_m above its rim; or None."""
+        x, y, z = (float(v) for v in tool_xyz_world)
+        for name, cx, cy, yaw, half_x, half_y, rim_z in self.settings.bin_insides:
+            along = (x - cx) * math.cos(yaw) + (y - cy) * math.sin(yaw)
+            across = -(x - cx) * math.sin(yaw) + (y - cy) * math.cos(yaw)
+            if abs(along) <= half_x and abs(across) <= half_y and \
+                    z <= rim_z + self.settings.place_clearance_m:
+                return name
+        return None
 
     def _check_placement(self, wait: bool = True) -> None:
         """The last placement, as the target camera saw it after the arm left: verified when
@@ -431,6 +693,10 @@ class BinTransferProgram:
         self._target_occupied_px = seen.occupied_px
         if seen.heights is not None:
             self._target_heights = seen.heights
+            record.target_heights = seen.heights.encode()
+            # This look came after that placement and every one before it: they are in it.
+            self._unseen_placements = [u for u in self._unseen_placements
+                                       if u.index > record.index]
         # Where it was let go the pile rose, or the bin shows more of something than before.
         rose = False
         if seen.heights is not None and before_heights is not None and self._placed_at:
@@ -466,7 +732,7 @@ class BinTransferProgram:
             choice = self._choose(detection, attempts_by_object)
             if choice is not None:
                 pick, seen = choice
-                ahead = (self._request_descend(above_source, pick), pick, seen)
+                ahead = (self._request_descend(above_source, pick), pick, seen, detection)
             else:
                 ahead = "nothing"
         else:
@@ -477,36 +743,56 @@ class BinTransferProgram:
         return ahead
 
     # --- placing ----------------------------------------------------------------------------
-    def _place_slot(self, named, radius_m: float) -> tuple[str, float | None]:
-        """The target configuration (centre or a quadrant) where the pile under an object of
-        ``radius_m`` is lowest, as the target camera last saw it (with the pile's height; the
-        least footprint placed there when it has not looked yet)."""
+    def _place_spot(self, named, box, footprint=None) -> PlaceChoice:
+        """Where the object held in ``box`` (extents in tool axes; ``footprint`` its outline:
+        length, width, yaw from the tool's x; None: the box's) goes: task_node.placement's
+        lowest, flattest spot inside the walls on the pile the target camera last saw plus what
+        was let go since. Before the first look, over the slot under which the least footprint
+        was placed (no pile height known)."""
         slots = sorted(n for n in named if n.startswith("above_target"))
-        heights = self._target_heights
-        if heights is None:
-            return min(slots, key=lambda n: self._placed_area.get(n, 0.0)), None
-        rim = self.settings.target_rim_z_m
-        pile = {n: heights.highest_under(self.io.tool_pose(named[n])[:2, 3], radius_m, rim)
-                for n in slots}
-        slot = min(slots, key=lambda n: (round(pile[n], 2), self._placed_area.get(n, 0.0)))
-        return slot, pile[slot]
+        settings = self.settings
+        footprint = footprint or (box[0], box[1], 0.0)
+        if self._target_heights is not None:
+            choice = choose_place(
+                self._target_heights, self._unseen_placements,
+                {n: self.io.tool_pose(named[n]) for n in slots}, footprint[:2],
+                settings.target_inner_size_m, settings.place_wall_margin_m,
+                settings.place_reach_m, settings.target_rim_z_m, height_m=box[2],
+                high_wall_margin_m=settings.place_high_wall_margin_m,
+                footprint_yaw_rad=footprint[2])
+            if choice is not None:
+                return choice
+        slot = min(slots, key=lambda n: self._placed_area.get(n, 0.0))
+        return PlaceChoice(slot, self.io.tool_pose(named[slot])[:2, 3].copy(), None)
 
-    def _request_place(self, above_source, slot, named, held, height_m, pile_z_m):
-        """Transfer to ``slot``, the lowerings there (the object's bottom just above the pile,
-        and, in case that is refused, just above the rim) and the return (planner keys)."""
+    def _request_place(self, above_source, spot: PlaceChoice, named, held, height_m,
+                       pace: str = ""):
+        """Transfer to ``spot``'s slot, the lowerings there (to its position, the object's bottom
+        just above the pile; in case that is refused, just above the rim; and then straight
+        down over the slot) and the return (planner keys)."""
         io, settings = self.io, self.settings
-        over_slot = io.tool_pose(named[slot])
-        bottoms = [settings.target_rim_z_m + settings.place_clearance_m]
-        if pile_z_m is not None and pile_z_m + PILE_CLEARANCE_M < bottoms[0] - 0.01:
-            bottoms.insert(0, pile_z_m + PILE_CLEARANCE_M)
+        over_slot = io.tool_pose(named[spot.slot])
+        rim_bottom_z = settings.target_rim_z_m + settings.place_clearance_m
+        # Just above the support, also where the pile stands above the rim: lowered to the
+        # rim there, the object was driven into the pile, and pressed onto its slopes the cup
+        # let go (then the object bounced off the pile and out of the bin).
+        bottom_z = rim_bottom_z if spot.support_z_m is None else \
+            spot.support_z_m + PILE_CLEARANCE_M
+        lowerings = [(spot.xy_world, bottom_z, spot.turn_rad)]  # (tool xy, bottom z, turn)
+        if rim_bottom_z > bottom_z + 0.01:
+            lowerings.append((spot.xy_world, rim_bottom_z, spot.turn_rad))
+        if np.linalg.norm(spot.xy_world - over_slot[:2, 3]) > 1e-3 or spot.turn_rad:
+            lowerings.append((over_slot[:2, 3], max(bottom_z, rim_bottom_z), 0.0))
         place_keys = []
-        for bottom_z in bottoms:
-            low = over_slot.copy()
+        for xy, bottom_z, turn_rad in lowerings:
+            low = turned_about_z(over_slot, turn_rad)
+            low[:2, 3] = xy
             low[2, 3] = min(over_slot[2, 3], bottom_z + height_m)
-            place_keys.append(io.plan_cartesian(named[slot], [low],
-                                                f"held={held};start=planned"))
-        transfer_key = io.plan_joint(above_source, named[slot], "held=envelope;start=planned")
-        return_key = io.plan_joint(named[slot], above_source, "start=planned")
+            place_keys.append(io.plan_cartesian(named[spot.slot], [low],
+                                                f"held={held};start=planned{pace}"))
+        transfer_key = io.plan_joint(above_source, named[spot.slot],
+                                     f"held=envelope;start=planned{pace}")
+        return_key = io.plan_joint(named[spot.slot], above_source, "start=planned")
         return transfer_key, place_keys, return_key
 
     # --- choices ----------------------------------------------------------------------------
@@ -533,10 +819,27 @@ class BinTransferProgram:
                                       "start=planned")
 
 
+def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:
+    """Cup turns to try after a descend that could not be planned. The cup is round: the same
+    pick turned about its axis moves the tool's own shape, which may clear a wall the tool
+    touched. It moves only the last joint, so it cannot cure a pose out of reach or an elbow
+    in the way; in the benches it never did, and each try kept the arm waiting."""
+    return YAW_RETRIES_DEG if TOOL_LINK_MARK in descend_reason else ()
+
+
 def _key_pose(pose_world: np.ndarray) -> str:
     """Picks within 2 cm count as the same object for the attempt limit."""
     x, y, z = (math.floor(v / 0.02) for v in pose_world[:3, 3])
     return f"{x},{y},{z}"
+
+
+def stir_target(objects: list, stirs_before: int):
+    """The object the next stir pushes: the highest seen first, and at each later stir of the
+    run the next one down (cycling). Each stir used to go through the highest, the same object
+    each time: where that push freed nothing, the run stopped after three with the same
+    objects unpickable (a tea box tilted 70 deg, a soap bar by a wall)."""
+    ordered = sorted(objects, key=lambda o: -float(o.pose_world[2, 3]))
+    return ordered[stirs_before % len(ordered)]
 
 
 def _key(pick) -> str:

@@ -53,3 +53,10 @@ def cell():
     from cell_core.description import load_cell_description
 
     return load_cell_description()
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--driver-command", default=os.environ.get("CELL_DRIVER_COMMAND", ""),
+        help="test/driver_contract/ against the driver this command starts (it joins the "
+             "test's ROS_DOMAIN_ID); default: sim_bridge_node and mock_driver_node")

@@ -149,6 +149,20 @@ class GraphProbe:
         self.wait_for(future.done, timeout_s, f"response of {client.srv_name}")
         return future.result()
 
+    def incompatible_qos(self) -> list[str]:
+        """Every publisher/subscription pair on the graph whose QoS cannot match (each would
+        raise an incompatible-QoS event on both sides)."""
+        from rclpy.qos import QoSCompatibility, qos_check_compatible
+
+        problems = []
+        for topic, _ in self.node.get_topic_names_and_types():
+            for pub in self.node.get_publishers_info_by_topic(topic):
+                for sub in self.node.get_subscriptions_info_by_topic(topic):
+                    compatible, reason = qos_check_compatible(pub.qos_profile, sub.qos_profile)
+                    if compatible == QoSCompatibility.ERROR:
+                        problems.append(f"{topic}: {pub.node_name} -> {sub.node_name}: {reason}")
+        return problems
+
     def close(self):
         self._running = False
         self._thread.join(timeout=2.0)

@@ -3,6 +3,8 @@ rectangle, 6D pose and pick point, against the exact scene that made the images.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -12,10 +14,17 @@ from benchmarks.scoring import pick_on_face, rotation_error_deg
 from cell_core.description import BinPose
 from cell_core.poses import transform_points
 from perception_node.bin_detection import BinNotFound, detect_bin
-from perception_node.detector import BadFrame, detect_bin_contents
-from perception_node.model_fit import face_rectangle
+from perception_node.detector import BadFrame, detect_bin_contents, unique_objects
+from perception_node.model_fit import (
+    PIN_SLACK_M,
+    FaceRectangle,
+    ObjectFit,
+    disc_centre,
+    face_rectangle,
+    pin_to_measured,
+)
 from perception_node.point_cloud import filtered_depth_m, world_points
-from perception_node.segmentation import segment_faces
+from perception_node.segmentation import Face, segment_faces
 
 CAMERA = "source_camera"
 
@@ -232,6 +241,16 @@ def test_height_grid_shows_the_pile_and_the_floor(cell, bin_pose):
     assert grid.highest_under(free, 0.02, np.nan) == pytest.approx(z0, abs=0.004)
 
 
+def test_height_grid_edge_cells_of_an_empty_bin_read_the_floor_not_the_walls(cell, bin_pose):
+    z0 = floor_z(cell)
+    rgb, depth = scene(cell, bin_pose, [], noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    grid = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix).heights
+    seen = grid.top_z_m[np.isfinite(grid.top_z_m)]
+    assert seen.size >= 0.9 * grid.top_z_m.size, grid.top_z_m
+    assert float(seen.max()) == pytest.approx(z0, abs=0.004), np.round(grid.top_z_m, 3)
+
+
 def test_hidden_rim_falls_back_to_the_last_measured_bin(cell, bin_pose):
     camera = cell.cameras[CAMERA]
     rgb, depth = scene(cell, bin_pose, [], noise_m=0.001)
@@ -244,3 +263,107 @@ def test_hidden_rim_falls_back_to_the_last_measured_bin(cell, bin_pose):
     again = detect_bin_contents(cell, CAMERA, rgb, hidden, camera.camera_matrix,
                                 last_bin=first.bins["source"])
     assert not again.bin_measured and again.bins["source"] is first.bins["source"]
+
+
+def _face_from_points(points_world: np.ndarray, normal) -> Face:
+    normal = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    return Face(np.zeros((len(points_world), 2), int), points_world, normal,
+                points_world.mean(axis=0), 0.0, np.zeros(3), np.zeros((1, 1), bool))
+
+
+def _disc_points(centre, radius_m, tilt_deg, keep):
+    """Points 1.5 mm apart on a disc of ``radius_m`` tilted about world x, where ``keep``
+    (in the disc's own plane coordinates) is true."""
+    a = np.arange(-radius_m, radius_m + 1e-9, 0.0015)
+    x, y = [g.ravel() for g in np.meshgrid(a, a)]
+    inside = (np.hypot(x, y) <= radius_m) & keep(x, y)
+    rotation = Rotation.from_euler("x", tilt_deg, degrees=True).as_matrix()
+    local = np.stack([x[inside], y[inside], np.zeros(inside.sum())], axis=1)
+    return local @ rotation.T + centre, rotation[:, 2]
+
+
+def test_a_disc_with_a_chord_cut_off_is_placed_by_its_rim():
+    """A tilted can's top where its side strip went to neither region: 50 of 66 mm seen."""
+    centre = np.array([0.4, -0.35, 0.14])
+    points, normal = _disc_points(centre, 0.033, 20.0, lambda x, y: y < 0.033 - 0.016)
+    assert face_rectangle(_face_from_points(points, normal)).short_m < 0.052  # cut: too short
+    found = disc_centre(_face_from_points(points, normal), 0.033)
+    assert found is not None
+    assert np.linalg.norm(found[0] - centre) < 0.0015, found
+
+
+def test_a_strip_or_half_a_disc_is_not_taken_for_a_cut_disc():
+    centre = np.array([0.4, -0.35, 0.14])
+    a = np.arange(-0.0445, 0.0445, 0.0015)
+    b = np.arange(-0.015, 0.015, 0.0015)
+    x, y = [g.ravel() for g in np.meshgrid(a, b)]  # a lying jar's flat-looking side strip
+    strip = np.stack([x, y, np.zeros_like(x)], axis=1) + centre
+    assert disc_centre(_face_from_points(strip, (0, 0, 1)), 0.0445) is None
+    half, normal = _disc_points(centre, 0.045, 0.0, lambda x, y: y < -0.01)
+    assert disc_centre(_face_from_points(half, normal), 0.045) is None
+
+
+def test_a_box_over_a_wall_on_top_of_the_pile_keeps_its_whole_face(cell, bin_pose):
+    """Above the rim an object may hang out over a wall: its face is not cut at the wall."""
+    tea, shoe = cell.objects["tea_box"], cell.objects["shoe_box"]
+    z0 = floor_z(cell)
+    length, width, height = bin_pose.inner_size_m
+    # The tea box (140 mm) lies across the +y wall, 50 mm of it outside, on a shoe box.
+    tea_centre = in_bin(bin_pose, 0.0, width / 2 - 0.02, z0 + height + 0.035)
+    objects = [object_box(shoe, in_bin(bin_pose, 0.0, width / 2 - 0.08, z0 + height - 0.045),
+                          (0, 0, bin_pose.yaw_rad)),
+               object_box(tea, tea_centre, (0, 0, bin_pose.yaw_rad + np.pi / 2))]
+    rgb, depth = scene(cell, bin_pose, objects, noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    fits = {f.model.name: f for f in detection.objects}
+    assert "tea_box" in fits, detection.rejected
+    assert np.linalg.norm(fits["tea_box"].pose_world[:3, 3] - tea_centre) < 0.005
+
+
+def test_of_two_poses_that_explain_both_faces_the_one_hiding_less_is_kept(cell):
+    """A soap bar on its edge shows two faces that both run along its length; from the bigger
+    one, with its ends taken as hidden, the bar could lie 22 mm further along and still explain
+    every point seen. The pose that needs nothing hidden (the smaller size error) is kept."""
+    soap = cell.objects["soap_bar"]
+    truth = np.eye(4)
+    truth[:3, :3] = Rotation.from_euler("x", 45.0, degrees=True).as_matrix()
+    truth[:3, 3] = (0.45, -0.35, 0.06)
+    shifted = truth.copy()
+    shifted[:3, 3] += 0.022 * truth[:3, 0]  # along the length: both faces still on it
+    half = np.array(soap.size_m) / 2
+    a = np.arange(-0.03, 0.03, 0.002)
+
+    def face_points(axis, other):  # on the truth's +axis face, |x| < 30 mm
+        grid_x, grid_o = [g.ravel() for g in np.meshgrid(a, np.linspace(
+            -0.9 * half[other], 0.9 * half[other], 10))]
+        local = np.zeros((grid_x.size, 3))
+        local[:, 0], local[:, other], local[:, axis] = grid_x, grid_o, half[axis]
+        return local @ truth[:3, :3].T + truth[:3, 3], truth[:3, axis]
+
+    big, small = face_points(2, 1), face_points(1, 2)
+    rect = face_rectangle(_face_from_points(*big))
+    fits = [ObjectFit(soap, shifted, _face_from_points(*big), rect, 2, 0.95, 0.001, 0.007),
+            ObjectFit(soap, truth, _face_from_points(*small[:1], small[1]), rect, 1, 0.95,
+                      0.001, 0.002)]
+    fits[0] = dataclasses.replace(fits[0], face=_face_from_points(
+        np.concatenate([big[0], big[0][:50]]), big[1]))  # the bigger face: more pixels
+    kept = unique_objects(fits)
+    assert len(kept) == 1
+    assert kept[0].pose_world is truth
+
+
+def test_icp_may_not_move_a_measured_face_centre_beyond_the_slack(cell):
+    """Along a side seen whole the face centre is measured: ICP's shift there is cut back to
+    PIN_SLACK_M; along a side with a hidden end, and along the normal, it is kept."""
+    jar = cell.objects["jar"]
+    rect = FaceRectangle(np.array([0.4, -0.35, 0.1]), np.array([1.0, 0.0, 0.0]),
+                         np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]), 0.09, 0.09)
+    pose = np.eye(4)
+    pose[:3, 3] = rect.centre_world - [0.0, 0.0, jar.size_m[2] / 2]
+    pulled = pose.copy()
+    pulled[:3, 3] += [0.008, 0.006, 0.001]  # what ICP did
+    pinned = pin_to_measured(pulled, jar, 2, rect, rect.centre_world, [rect.long_axis_world])
+    np.testing.assert_allclose(pinned[:3, 3] - pose[:3, 3], [PIN_SLACK_M, 0.006, 0.001],
+                               atol=1e-9)
+    assert pin_to_measured(pulled, jar, 2, rect, rect.centre_world, []) is pulled

@@ -170,7 +170,7 @@ def test_200_random_requests_are_safe_and_executed(cell_factory, cell, tmp_path)
 @pytest.mark.parametrize("bad, reason", [
     ({"goal": "nan"}, "NaN"),
     ({"options": "held=anvil"}, "not 'none', 'envelope'"),
-    ({"options": "speed=3"}, "unknown option"),
+    ({"options": "pace=3"}, "unknown option"),
     ({"start": "far"}, "from the current state"),
 ])
 def test_bad_requests_get_a_failure_with_the_reason(cell_factory, cell, tmp_path, bad, reason):

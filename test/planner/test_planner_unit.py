@@ -12,7 +12,7 @@ from cell_core.cell_bodies import link_index_by_name
 from cell_core.description import BinPose
 from cell_core.hermite import hermite_spline
 from cell_core.kinematics import ArmKinematics
-from cell_core.poses import matrix_from_xyz_rpy
+from cell_core.poses import matrix_from_xyz_rpy, transform_points
 from cell_core.robot_model import write_arm_with_tool_urdf
 from planner_node.inverse_kinematics import IkFailure, solve, solve_with_restarts
 from planner_node.motion_library import LibrarySettings
@@ -192,6 +192,12 @@ def test_cartesian_descend_and_lift_stay_on_the_line(planner, cell):
     up = planner.plan_cartesian(CartesianRequest(names, end, (top,), held="cube"))
     deviation_m, deviation_rad = line_deviation(kinematics, up.trajectory, bottom, top)
     assert deviation_m < 0.002 and deviation_rad < np.radians(1.0)
+    # The same line at a fifth of the limits (the stir's push): slower, same path.
+    slow = planner.plan_cartesian(CartesianRequest(names, above, (bottom,), speed=0.2))
+    assert slow.trajectory.duration_s > 3.0 * down.trajectory.duration_s
+    assert line_deviation(kinematics, slow.trajectory, top, bottom)[0] < 0.002
+    peak = np.max(np.abs(slow.trajectory.velocities_rad_s), axis=0)
+    assert np.all(peak <= 0.2 * planner.velocity_limits + 1e-6), peak
 
 
 def test_held_box_of_a_known_grasp_lifts_where_the_envelope_cannot(planner, cell):
@@ -211,6 +217,37 @@ def test_held_box_of_a_known_grasp_lifts_where_the_envelope_cannot(planner, cell
     assert lift.source == "cartesian"
     with pytest.raises(PlanningFailed, match="box:X,Y,Z"):
         planner.plan_cartesian(CartesianRequest(names, end, (top,), held="box:0.2,nan,0.05"))
+
+
+def test_a_held_box_turned_by_its_yaw_is_checked_as_turned(planner, cell):
+    """A long thin box held 4 cm from a wall: lying along the wall it is clear, turned a
+    quarter it reaches through it; the fourth value of box: turns it about the cup's axis."""
+    from planner_node.planning_scene import AttachedBody
+
+    names = cell.arm.joint_names
+    scene = planner.scene
+    above = planner.library.configurations["above_source"]
+    top = scene.kinematics.tool_pose_world(above)
+    bin_pose = scene.bin_poses["source"]
+    bin_x = bin_pose.matrix[:3, 0]
+    low = top.copy()
+    low[:3, 3] = transform_points(bin_pose.matrix, np.array(
+        [[0.0, bin_pose.inner_size_m[1] / 2 - 0.04, 0.0]]))[0]
+    low[2, 3] = cell.bins["source"].floor_thickness_m + 0.08
+    end = planner.plan_cartesian(CartesianRequest(names, above, (low,))).trajectory \
+        .positions_rad[-1]
+    along_deg = np.degrees(np.arctan2(bin_x @ top[:3, 1], bin_x @ top[:3, 0]))
+    previous = scene.attached
+    try:
+        for yaw_deg, clear in ((along_deg, True), (along_deg + 90.0, False)):
+            scene.attach(AttachedBody.box("held box", 0.30, 0.04, 0.05, np.radians(yaw_deg)))
+            hits = [c for c in scene.collisions(end, 0.0) if "source_bin" in str(c)]
+            assert (not hits) == clear, (yaw_deg, hits)
+    finally:
+        scene.attach(previous)
+    with pytest.raises(PlanningFailed, match="YAW_DEG"):
+        planner.plan_cartesian(CartesianRequest(names, end, (top,),
+                                                held="box:0.2,0.14,0.05,nan"))
 
 
 def test_cartesian_failure_reports_the_fraction(planner, cell):
@@ -235,6 +272,23 @@ def test_precomputed_lookup_and_online_plan(planner, cell):
     online = planner.plan_joint(JointRequest(names, configurations["above_source"], goal))
     assert online.source == "online"
     np.testing.assert_allclose(online.trajectory.positions_rad[-1], goal)
+
+
+def test_a_precomputed_motion_at_a_lower_speed_keeps_its_path_within_the_lower_limits(
+        planner, cell):
+    names = cell.arm.joint_names
+    configurations = planner.library.configurations
+    request = (names, configurations["above_source"], configurations["above_target"],
+               "envelope")
+    full = planner.plan_joint(JointRequest(*request)).trajectory
+    half = planner.plan_joint(JointRequest(*request, speed=0.5)).trajectory
+    assert half.duration_s > 1.5 * full.duration_s
+    assert np.all(np.abs(half.velocities_rad_s) <= 0.5 * planner.velocity_limits + 1e-6)
+    np.testing.assert_allclose(half.positions_rad[[0, -1]], full.positions_rad[[0, -1]],
+                               atol=1e-9)
+    # The same path: every point of the slow one lies on the fast one's polyline.
+    gaps = [np.min(np.linalg.norm(full.positions_rad - q, axis=1)) for q in half.positions_rad]
+    assert max(gaps) < 0.05
 
 
 @pytest.mark.parametrize("start, goal, held, reason", [
@@ -284,7 +338,9 @@ def test_request_options():
     assert parse_options("").held == "none"
     options = parse_options("held=envelope; start=planned;budget_s=0.5")
     assert (options.held, options.start, options.budget_s) == ("envelope", "planned", 0.5)
-    for bad, message in (("held", "not key=value"), ("speed=2", "unknown option"),
+    assert options.speed == 1.0 and parse_options("speed=0.15").speed == 0.15
+    for bad, message in (("held", "not key=value"), ("pace=2", "unknown option"),
+                         ("speed=2", "speed='2'"), ("speed=0", "speed='0'"),
                          ("start=later", "start='later'"), ("budget_s=nan", "budget_s")):
         with pytest.raises(RequestError, match=message):
             parse_options(bad)

@@ -8,25 +8,9 @@ import subprocess
 import sys
 import time
 
+from process_scan import cell_processes, node_processes
+
 from cell_launcher.processes import REPO_ROOT, node_environment
-
-
-def cell_processes(domain_id: int) -> list[int]:
-    """PIDs of node processes running in ``domain_id`` (by their environment)."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/cmdline", "rb") as stream:
-                command = stream.read().replace(b"\0", b" ")
-            with open(f"/proc/{entry}/environ", "rb") as stream:
-                environment = stream.read().split(b"\0")
-        except OSError:
-            continue
-        if b"_node.node" in command and f"ROS_DOMAIN_ID={domain_id}".encode() in environment:
-            found.append(int(entry))
-    return found
 
 
 def test_ctrl_c_mid_run_leaves_no_node_behind(domain_id, tmp_path, robot_description_ok):
@@ -41,7 +25,7 @@ def test_ctrl_c_mid_run_leaves_no_node_behind(domain_id, tmp_path, robot_descrip
         # Mid-run: all four nodes up for a while (the arm is moving by then).
         up_since = None
         while time.monotonic() < deadline:
-            running = len(cell_processes(domain_id)) == 4
+            running = len(node_processes(domain_id)) == 4
             up_since = (up_since or time.monotonic()) if running else None
             if up_since is not None and time.monotonic() - up_since > 10.0:
                 break
@@ -51,6 +35,7 @@ def test_ctrl_c_mid_run_leaves_no_node_behind(domain_id, tmp_path, robot_descrip
             raise AssertionError("the demo did not get its four nodes running")
         os.kill(demo.pid, signal.SIGINT)
         demo.wait(timeout=60.0)
+        # The nodes, the render worker and the demo itself: none left.
         assert cell_processes(domain_id) == []
     finally:
         if demo.poll() is None:

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from task_node.grasp import toward_vertical, turned_about_z
-from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
+from task_node.program import (
+    BinTransferProgram,
+    ExecutionFailed,
+    TaskFailed,
+    TaskSettings,
+    retry_turns_deg,
+)
 
 
 class FakePlan:
@@ -86,13 +92,41 @@ def test_a_plan_that_cannot_be_made_is_a_task_failure():
     assert io.executed == []
 
 
-def test_place_slot_before_the_target_camera_looked_is_the_least_filled():
-    task = program(FakeIo({}))
-    named = {"above_source": 0, "above_target": 0, "above_target_1": 0, "above_target_2": 0}
+class PlanarIo(FakeIo):
+    """Named configurations are tool positions (x, y); the tool points down, its x along x."""
+
+    def tool_pose(self, q):
+        pose = np.diag([1.0, -1.0, -1.0, 1.0])
+        pose[:2, 3] = q
+        return pose
+
+
+def test_place_spot_before_the_target_camera_looked_is_over_the_least_filled_slot():
+    task = program(PlanarIo({}))
+    named = {"above_source": np.zeros(2), "above_target": np.zeros(2),
+             "above_target_1": np.array([0.1, 0.0]), "above_target_2": np.array([0.0, 0.1])}
     task._placed_area = {"above_target": 0.03, "above_target_1": 0.01}
-    assert task._place_slot(named, 0.05) == ("above_target_2", None)
+    spot = task._place_spot(named, (0.05, 0.05, 0.05))
+    assert spot.slot == "above_target_2" and spot.support_z_m is None
+    assert spot.xy_world == pytest.approx([0.0, 0.1])
     task._placed_area["above_target_2"] = 0.02
-    assert task._place_slot(named, 0.05) == ("above_target_1", None)
+    assert task._place_spot(named, (0.05, 0.05, 0.05)).slot == "above_target_1"
+
+
+def test_place_spot_after_a_look_is_off_the_pile_and_counts_what_was_let_go_since():
+    from cell_core.height_grid import HeightGrid
+    task = program(PlanarIo({}))
+    top = np.full((10, 8), 0.01)
+    top[:5, :] = 0.12  # a pile over the -x half
+    task._target_heights = HeightGrid((0.0, 0.0), 0.0, 0.04, top)
+    named = {"above_source": np.zeros(2), "above_target": np.zeros(2),
+             "above_target_1": np.array([-0.1, 0.0]), "above_target_2": np.array([0.1, 0.0])}
+    spot = task._place_spot(named, (0.06, 0.06, 0.04))
+    assert spot.support_z_m == pytest.approx(0.01) and spot.xy_world[0] > 0.03
+    from task_node.placement import LetGo
+    task._unseen_placements = [  # all of the +x half
+        LetGo(3, np.array([0.1, 0.0]), np.array([1.0, 0.0]), (0.2, 0.32), 0.3)]
+    assert task._place_spot(named, (0.06, 0.06, 0.04)).support_z_m == pytest.approx(0.12)
 
 
 def test_turned_about_z_keeps_the_approach_axis():
@@ -119,30 +153,6 @@ def test_toward_vertical_relieves_tilt_up_to_the_limit_and_keeps_the_point():
     assert slight[2, 2] == pytest.approx(-1.0)
 
 
-def test_place_slot_is_where_the_target_pile_is_lowest():
-    from cell_core.height_grid import HeightGrid
-
-    class Io(FakeIo):
-        def tool_pose(self, q):
-            pose = np.eye(4)
-            pose[:2, 3] = q
-            return pose
-
-    top = np.full((4, 2), 0.01)
-    top[0, :] = 0.12  # a pile at the -x end
-    top[3, 1] = np.nan  # unseen: counts as the rim
-    grid = HeightGrid((0.0, 0.0), 0.0, 0.1, top)
-    task = program(Io({}))
-    task._target_heights = grid
-    named = {"above_target": np.array([0.0, 0.0]), "above_target_1": np.array([-0.15, 0.0]),
-             "above_target_2": np.array([0.15, 0.05])}
-    slot, pile = task._place_slot(named, 0.03)
-    assert slot == "above_target" and pile == pytest.approx(0.01)
-    task._target_heights = HeightGrid((0.0, 0.0), 0.0, 0.1, np.full((4, 2), 0.05))
-    task._placed_area = {"above_target": 0.02, "above_target_1": 0.01}
-    assert task._place_slot(named, 0.03)[0] == "above_target_2"  # level: least placed there
-
-
 def test_height_grid_round_trips_and_refuses_garbage():
     from cell_core.height_grid import HeightGrid, HeightGridError
 
@@ -153,3 +163,198 @@ def test_height_grid_round_trips_and_refuses_garbage():
     assert back.center_xy_m == pytest.approx(grid.center_xy_m, abs=5e-4)
     with pytest.raises(HeightGridError, match="not a height grid"):
         HeightGrid.decode("2x2@40:1,2:nonsense")
+
+
+class HoldingIo(FakeIo):
+    """An arm that holds an object when the program starts (its task node was restarted)."""
+
+    def __init__(self):
+        super().__init__({"joint1": ["ok"], "cartesian2": ["ok"], "joint3": ["ok"]})
+        self.calls: list = []
+        self.vacuum_on = True
+
+    def current_q(self):
+        return np.zeros(7)
+
+    def tool_pose(self, q):
+        pose = np.eye(4)
+        pose[2, 3] = 0.45
+        return pose
+
+    def plan_joint(self, start, goal, options):
+        self.requests += 1
+        self.calls.append(("joint", options))
+        return f"joint{self.requests}"
+
+    def plan_cartesian(self, start, poses, options):
+        self.requests += 1
+        self.calls.append(("cartesian", options, round(float(poses[-1][2, 3]), 3)))
+        return f"cartesian{self.requests}"
+
+    def set_suction(self, on):
+        self.calls.append(("suction", on))
+        self.vacuum_on = on
+
+    def wait_vacuum(self, value, timeout_s):
+        return self.vacuum_on == value
+
+
+def test_an_object_held_at_start_is_carried_and_lowered_into_the_source_and_let_go():
+    io = HoldingIo()
+    settings = TaskSettings(target_rim_z_m=0.17, largest_extent_m=0.2)
+    task = BinTransferProgram(io, settings)
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    task._put_back_held(np.ones(7), record)
+    lowered_to = round(settings.target_rim_z_m + settings.place_clearance_m, 3)
+    assert io.calls == [("joint", "held=envelope;start=planned"),
+                        ("cartesian", "start=planned;speed=0.3", lowered_to),
+                        ("suction", False), ("joint", "start=planned")]
+    assert io.executed == ["joint1:ok", "cartesian2:ok", "joint3:ok"]
+    assert task.put_back_at_start and not io.vacuum_on
+
+
+class HoldingLowIo(HoldingIo):
+    """Holding, with the cup down in the bin: the task node was killed mid-pick."""
+
+    def __init__(self):
+        super().__init__()
+        self.outcomes = {"cartesian1": ["ok"], "joint2": ["ok"], "cartesian3": ["ok"],
+                         "joint4": ["ok"]}
+
+    def tool_pose(self, q):
+        pose = np.eye(4)
+        if np.any(q):  # above_source is np.ones(7), over (0.3, 0.2); the arm is at 0, low
+            pose[:3, 3] = (0.3, 0.2, 0.45)
+        else:
+            pose[2, 3] = 0.1
+        return pose
+
+    def plan_cartesian(self, start, poses, options):
+        self.rise_poses = getattr(self, "rise_poses", []) + [poses]
+        return super().plan_cartesian(start, poses, options)
+
+
+def test_an_object_held_low_in_the_bin_at_start_rises_straight_up_before_the_envelope_move():
+    io = HoldingLowIo()
+    settings = TaskSettings(target_rim_z_m=0.17, largest_extent_m=0.2)
+    task = BinTransferProgram(io, settings)
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    task._put_back_held(np.ones(7), record)
+    assert io.calls[:2] == [("cartesian", "start=planned", 0.45),
+                            ("joint", "held=envelope;start=planned")]
+    assert io.executed[0] == "cartesian1:ok" and task.put_back_at_start
+    up, = [p for p in io.rise_poses[0][1:]]
+    assert np.allclose(up[:2, 3], 0.0)  # straight up where the cup is (the fake's tool at 0,0)
+
+
+def test_a_held_object_that_cannot_rise_straight_goes_out_on_the_diagonal():
+    io = HoldingLowIo()
+    io.unplannable = ("cartesian1",)  # the straight rise
+    io.outcomes = {"cartesian2": ["ok"], "joint3": ["ok"], "cartesian4": ["ok"],
+                   "joint5": ["ok"]}
+    task = BinTransferProgram(io, TaskSettings(target_rim_z_m=0.17, largest_extent_m=0.2))
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    task._put_back_held(np.ones(7), record)
+    assert io.executed[:2] == ["cartesian2:ok", "joint3:ok"] and task.put_back_at_start
+
+
+def test_a_request_still_unanswered_outlives_the_answers_nobody_read():
+    """A planner killed with requests in flight: those wait through deadlines and resends for
+    more than the store's horizon, and sending one again needs its entry."""
+    from task_node.request_store import ABANDONED_S, STORE_HORIZON_S, expired
+
+    requested = {"answered_long_ago": 0.0, "pending": 0.0, "answered_recently": 50.0}
+    answered = {"answered_long_ago", "answered_recently"}
+    assert expired(requested, answered, STORE_HORIZON_S + 40.0) == ["answered_long_ago"]
+    assert sorted(expired(requested, answered, ABANDONED_S + 1.0)) == sorted(requested)
+
+
+def test_the_cup_is_turned_only_when_the_tool_itself_was_in_the_way():
+    tool = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
+            "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
+    assert retry_turns_deg(tool) == (90.0, -90.0, 180.0)
+    for reach in ("Cartesian path achieved 47.7 % of the line: waypoint 0: collision "
+                  "lbr_iiwa_link_5 - lbr_iiwa_link_7 (0.3 mm)",
+                  "Cartesian path achieved 62.6 % of the line: waypoint 0: IK did not converge "
+                  "in 100 iterations: 0.6 mm and 0.05 deg from the pose"):
+        assert retry_turns_deg(reach) == ()
+
+
+def test_an_object_held_with_the_cup_down_in_a_bin_is_let_go_there_before_any_move():
+    # The fake's cup is at (0, 0, 0.1): down in a bin around the origin, rim at 0.17.
+    inside = ("source", 0.0, 0.0, 0.5, 0.1, 0.05, 0.17)
+    io = HoldingLowIo()
+    task = BinTransferProgram(io, TaskSettings(bin_insides=(inside,)))
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    task._put_back_held(np.ones(7), record)
+    assert io.calls[0] == ("suction", False)  # before the cup moves at all
+    assert io.calls[1] == ("cartesian", "start=planned", 0.45)  # out, for the arm alone
+    assert ("joint", "start=planned") in io.calls[2:]
+    assert not any("envelope" in str(c) or "speed" in str(c) for c in io.calls)
+    assert "source bin" in task.put_back_at_start and not io.vacuum_on
+    # Beside that bin, or the cup higher than place_clearance_m above its rim: carried over
+    # the source bin and lowered onto the pile there, as before.
+    for beside in [("source", 0.2, 0.0, 0.0, 0.1, 0.05, 0.17),
+                   ("source", 0.0, 0.0, 0.0, 0.1, 0.05, 0.05)]:
+        io = HoldingLowIo()
+        task = BinTransferProgram(io, TaskSettings(bin_insides=(beside,)))
+        task._put_back_held(np.ones(7), record)
+        assert io.calls[0][0] == "cartesian" and ("joint", "held=envelope;start=planned") \
+            in io.calls, beside
+        assert task.put_back_at_start.startswith("carried")
+
+
+def test_a_heavy_object_is_lifted_carried_and_lowered_at_the_heavy_speed():
+    from task_node.placement import PlaceChoice
+
+    settings = TaskSettings(object_masses_kg=(("shoe_box", 0.6), ("cube", 0.1)),
+                            cup_holding_force_n=40.0)
+    task = BinTransferProgram(HoldingIo(), settings)
+    assert task._heavy("shoe_box") and not task._heavy("cube") and not task._heavy("unknown")
+    io = task.io
+    named = {"above_source": np.zeros(7), "above_target": np.ones(7)}
+    spot = PlaceChoice("above_target", np.array([0.1, 0.0]), 0.05)
+    task._request_place(named["above_source"], spot, named, "box:0.1,0.1,0.1", 0.1,
+                        f";speed={settings.heavy_speed}")
+    carrying = [c for c in io.calls if "held=" in c[1]]
+    assert carrying and all(f"speed={settings.heavy_speed}" in c[1] for c in carrying)
+    returning = [c for c in io.calls if "held=" not in c[1]]
+    assert returning and not any("speed" in c[1] for c in returning)  # back empty: full speed
+
+
+def test_each_stir_of_a_run_pushes_the_next_highest_object():
+    from task_node.grasp import SeenObject
+    from task_node.program import stir_target
+
+    def at(name, z):
+        pose = np.eye(4)
+        pose[2, 3] = z
+        return SeenObject(name, pose, np.array([0.1, 0.1, 0.1]), False)
+    objects = [at("low", 0.03), at("high", 0.12), at("middle", 0.07)]
+    assert [stir_target(objects, k).name for k in range(4)] == ["high", "middle", "low", "high"]
+
+
+def test_a_lift_that_ends_in_another_posture_is_followed_by_a_joint_move_onto_above_source():
+    class PostureIo(FakeIo):
+        def current_q(self):
+            return np.zeros(7)
+
+        def plan_joint(self, start, goal, options):
+            self.joint_requests = getattr(self, "joint_requests", []) + [(goal, options)]
+            return "onto"
+    io = PostureIo({"lift": ["ok"], "onto": ["ok"]})
+    task = program(io)
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    above_source = np.full(7, 0.5)
+    lift = FakePlan("lift")
+    lift.final_q = above_source + np.array([0.0, 0.0, 0.079, 0.0, -0.03, 0.0, 0.02])
+    ran = task._execute_replanning(lift, io.replan, "lift", record)
+    assert ran is lift
+    task._onto(above_source, ran, "held=box:0.1,0.1,0.1;start=planned", "lift", record)
+    assert io.executed == ["lift:ok", "onto:ok"]
+    goal, options = io.joint_requests[0]
+    assert np.allclose(goal, above_source) and options.startswith("held=box")
+    # Ended on it (within the lift's own 0.0005 rad): no extra move.
+    lift.final_q = above_source + 0.0005
+    task._onto(above_source, lift, "start=planned", "lift", record)
+    assert io.executed == ["lift:ok", "onto:ok"]

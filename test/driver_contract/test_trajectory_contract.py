@@ -1,5 +1,7 @@
-"""Acceptance 2, 3, 4 and 7 of issue 2: trajectory execution, every rejection class, the
-velocity limit at 95 % and 110 %, and the e-stop, over DDS against the real node."""
+"""The driver contract, arm side (docs/interfaces.md, "Trajectory semantics" and "E-stop"):
+execution on time and on target, every rejection class (the arm does not move and
+/diagnostics names the class), the velocity limit at 95 % and 110 %, and the e-stop. Run against
+every driver the fixture in conftest.py starts; times are the driver's (joint-state stamps)."""
 
 from __future__ import annotations
 
@@ -13,22 +15,19 @@ from std_msgs.msg import Bool
 
 from cell_core.numpy_to_msg import joint_trajectory_msg, seconds_to_time
 
+LEAD_S = 1.5  # a stamped start this far ahead of the driver's clock: well after delivery
 
-@pytest.fixture(scope="module")
-def sim(request, ros_context, domain_id, tmp_path_factory, cell):
-    from conftest import running_sim_bridge
 
-    request.getfixturevalue("robot_description_ok")
-    with running_sim_bridge(ros_context, domain_id, tmp_path_factory.mktemp("sim"),
-                            {"cameras_enabled": False, "object_count": 2}) as (probe, node):
-        yield probe, node, cell.arm
+@pytest.fixture
+def sim(driver):
+    return driver.probe, driver.process, driver.arm
 
 
 def test_valid_trajectory_executes_on_time_and_on_target(sim):
     probe, _, arm = sim
     q0 = current(probe)[1]
     goal = q0 + np.array([0.6, -0.3, 0.4, 0.5, -0.5, 0.4, 0.8])
-    commanded, measured, final = execute(probe, arm, goal, fraction=0.8)
+    commanded, measured, final = execute(probe, arm, goal, fraction=0.8, lead_s=LEAD_S)
     assert np.max(np.abs(final - goal)) < 0.01
     assert abs(measured - commanded) <= 0.05 * commanded + 0.05, (measured, commanded)
 
@@ -178,7 +177,7 @@ def test_velocity_limit_110_percent_rejected_95_percent_executes(sim, joint):
     goal[joint] += -delta if q0[joint] > 0.3 else delta
     too_fast, _ = move_msg(arm, q0, goal, duration_s=1.875 * delta / (1.10 * limit))
     assert_rejected_and_still(probe, too_fast, "velocity_limit")
-    commanded, measured, final = execute(probe, arm, goal,
+    commanded, measured, final = execute(probe, arm, goal, lead_s=LEAD_S,
                                          duration_s=1.875 * delta / (0.95 * limit))
     assert np.max(np.abs(final - goal)) < 0.01
     assert abs(measured - commanded) <= 0.05 * commanded + 0.05

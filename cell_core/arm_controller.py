@@ -1,7 +1,10 @@
-"""The simulated arm controller: accepts, executes, replaces and e-stops joint trajectories.
+"""The drivers' arm controller: accepts, executes, replaces and e-stops joint trajectories.
 
-Pure Python over ``joint_trajectory``; the bridge feeds it commands and the sim time, and sends
-its setpoints to the joint servos. Time is always the simulator's.
+Pure Python over ``joint_trajectory`` (the contract's trajectory semantics and rejection
+classes), shared by both drivers like ros2_control's trajectory controller is shared by real
+and mock hardware: sim_bridge_node feeds it commands and sim time and sends its setpoints to the
+simulated joint servos; mock_driver_node feeds it wall time and takes its setpoints as the joint
+state (kinematic, perfect tracking). Time is always the driver's.
 """
 
 from __future__ import annotations
@@ -11,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell_core.trajectory_command import TrajectoryCommand
-from sim_bridge_node.joint_trajectory import (
+from cell_core.description import CellDescription
+from cell_core.joint_trajectory import (
     JointLimits,
     JointSpline,
     RejectionReason,
@@ -20,6 +23,20 @@ from sim_bridge_node.joint_trajectory import (
     stop_spline,
     validate_trajectory,
 )
+from cell_core.robot_model import joint_position_limits
+from cell_core.trajectory_command import TrajectoryCommand
+
+
+def joint_limits_for(cell: CellDescription) -> JointLimits:
+    arm = cell.arm
+    position_limits = np.array(joint_position_limits(arm))
+    return JointLimits(
+        joint_names=arm.joint_names,
+        lower_rad=position_limits[:, 0],
+        upper_rad=position_limits[:, 1],
+        velocity_rad_s=np.array(arm.velocity_limits_rad_s),
+        acceleration_rad_s2=np.array(arm.acceleration_limits_rad_s2),
+    )
 
 
 class ControllerState(enum.Enum):
@@ -110,3 +127,29 @@ class ArmController:
         """Drop any trajectory and hold ``positions_rad`` (scene reset)."""
         self._active = None
         self._hold_positions = np.array(positions_rad, dtype=float)
+
+
+def controller_status(controller: ArmController, now_s: float) -> tuple[str, str, dict]:
+    """The contract's ``<driver>: arm_controller`` diagnostic: (level, message, values).
+
+    level is "ok", "warn" (e-stop) or "error" (a rejection in the last 2 s).
+    """
+    state = controller.state(now_s)
+    rejection = controller.last_rejection
+    level = "ok"
+    if state in (ControllerState.STOPPING, ControllerState.ESTOPPED):
+        level = "warn"
+    if rejection is not None and now_s - rejection.time_s < 2.0:
+        level = "error"
+    message = f"rejected: {rejection.reason.value}" if level == "error" else state.value
+    values = {
+        "state": state.value,
+        "accepted": controller.accepted_count,
+        "rejected": controller.rejected_count,
+        "last_rejection_reason": rejection.reason.value if rejection else "",
+        "last_rejection_detail": rejection.detail if rejection else "",
+        "last_rejection_time_s": f"{rejection.time_s:.3f}" if rejection else "",
+        "estop_pressed_time_s": f"{controller.estop_pressed_time_s:.4f}"
+        if controller.estop_pressed_time_s is not None else "",
+    }
+    return level, message, values

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from motion import min_jerk
 
-from cell_core.trajectory_command import TrajectoryCommand, TrajectoryPointCommand
-from sim_bridge_node.arm_controller import ArmController, ControllerState
-from sim_bridge_node.joint_trajectory import (
+from cell_core.arm_controller import ArmController, ControllerState
+from cell_core.joint_trajectory import (
     JointLimits,
     RejectionReason,
     TrajectoryRejected,
     stop_spline,
     validate_trajectory,
 )
+from cell_core.trajectory_command import TrajectoryCommand, TrajectoryPointCommand
 
 NAMES = ("a", "b")
 LIMITS = JointLimits(NAMES, np.array([-2.0, -2.0]), np.array([2.0, 2.0]), np.array([1.0, 1.0]),

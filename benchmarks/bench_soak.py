@@ -1,0 +1,213 @@
+"""./cell bench soak: the cell for a shift, scene after scene, until a number of picks.
+
+The four nodes start once and stay up; scenes are run back to back as in ``./cell bench cell``
+(seed after seed from ``--first-seed``, async mode) until the task node has made ``--picks``
+pick attempts. Measured (issue 6, item 11):
+
+- ``success_rate``: successful attempts over all attempts (a transfer is a success; a drop, a
+  failed seal or a descend that could not be planned is not);
+- each node's resident memory (its process and its children, from ``/proc``), at the end of
+  the first scene that brings the picks to ``--baseline-picks`` (100) and at the end, and the
+  growth between them;
+- ``unrecovered_faults``: runs that ended in a task failure, and nodes that exited.
+
+Linux only (``/proc``). The figures go to ``--json``; per-scene lines are printed as it goes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import time
+
+from benchmarks.bench_cell import (
+    BenchError,
+    CellClient,
+    NodeExited,
+    bench_domain_id,
+    cell_parameters,
+    check_alive,
+    output_dir,
+    run_scene,
+)
+from cell_core.node_graph import read_node_graph
+from cell_launcher.demo import parse_param_overrides
+from cell_launcher.processes import NodeProcesses
+
+PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
+
+
+def process_tree_rss_kb(root_pid: int, proc_dir: str = "/proc") -> int:
+    """Resident memory [kB] of ``root_pid`` and every process below it (render workers and
+    other helpers a node starts), from ``/proc/<pid>/stat`` (parent) and ``statm`` (pages)."""
+    parents: dict[int, int] = {}
+    for entry in os.listdir(proc_dir):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(os.path.join(proc_dir, entry, "stat"), encoding="ascii") as stream:
+                stat = stream.read()
+        except OSError:  # ended meanwhile
+            continue
+        # pid (comm) state ppid ...: comm may hold spaces and parentheses, so split after it.
+        parents[int(entry)] = int(stat.rsplit(")", 1)[1].split()[1])
+    tree, frontier = {root_pid}, [root_pid]
+    while frontier:
+        parent = frontier.pop()
+        children = [pid for pid, ppid in parents.items() if ppid == parent and pid not in tree]
+        tree.update(children)
+        frontier.extend(children)
+    total = 0
+    for pid in tree:
+        try:
+            with open(os.path.join(proc_dir, str(pid), "statm"), encoding="ascii") as stream:
+                total += int(stream.read().split()[1]) * PAGE_KB
+        except OSError:
+            continue
+    return total
+
+
+def memory_growth(baseline_kb: dict[str, int], final_kb: dict[str, int]) -> dict[str, float]:
+    """Per node, the fraction its resident memory grew from the baseline to the end."""
+    missing = set(baseline_kb) ^ set(final_kb)
+    if missing:
+        raise BenchError(f"memory measured at one end only for {sorted(missing)}")
+    return {name: final_kb[name] / baseline_kb[name] - 1.0 for name in baseline_kb
+            if baseline_kb[name] > 0}
+
+
+def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
+                 growth_limit: float = 0.10, success_target: float = 0.99) -> dict:
+    attempts = sum(r["attempts"] for r in runs)
+    failed = sum(r["failed_attempts"] for r in runs)
+    task_failures = [{"seed": r["seed"], "stop_reason": r["stop_reason"]} for r in runs
+                     if str(r["stop_reason"]).startswith("failed")]
+    growth = memory_growth(baseline_kb, final_kb) if baseline_kb and final_kb else {}
+    success_rate = (attempts - failed) / attempts if attempts else None
+    return {
+        "scenes": len(runs),
+        "attempts": attempts,
+        "failed_attempts": failed,
+        "success_rate": success_rate,
+        "objects_total": sum(r["objects_total"] for r in runs),
+        "objects_transferred": sum(r["objects_transferred"] for r in runs),
+        "objects_lost": sum(r["objects_lost"] for r in runs),
+        "rss_kb_baseline": baseline_kb,
+        "rss_kb_final": final_kb,
+        "rss_growth": growth,
+        "unrecovered_faults": len(task_failures) + len(exited),
+        "task_failures": task_failures,
+        "nodes_exited": exited,
+        "targets": {
+            "success_rate": success_rate is not None and success_rate >= success_target,
+            "rss_growth": bool(growth) and all(g < growth_limit for g in growth.values()),
+            "unrecovered_faults": not task_failures and not exited,
+        },
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="./cell bench soak",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--picks", type=int, default=1000, help="pick attempts to make")
+    parser.add_argument("--baseline-picks", type=int, default=100,
+                        help="memory growth is measured from the scene that reaches this")
+    parser.add_argument("--first-seed", type=int, default=1000)
+    parser.add_argument("--rtf", type=float, default=0.0, help="real-time factor; 0 = max")
+    parser.add_argument("--time-limit", type=float, default=400.0, help="[sim s] per scene")
+    parser.add_argument("--json", help="write the figures to this file")
+    parser.add_argument("--out", default=None, help="logs (default runs/soak-<time>)")
+    parser.add_argument("-p", "--param", action="append", default=[], metavar="NODE.NAME:=VALUE",
+                        help="set a node parameter for every scene (repeatable)")
+    args = parser.parse_args(argv)
+    if args.picks < 1 or not 0 <= args.baseline_picks < args.picks:
+        parser.error("--picks must be positive and --baseline-picks in [0, --picks)")
+    graph = read_node_graph()
+    overrides = parse_param_overrides(args.param, {launch.node for launch in graph})
+
+    import rclpy
+    from rclpy.context import Context
+    from rich.console import Console
+
+    console = Console()
+    out = output_dir(args.out, "soak")
+    domain_id = bench_domain_id()
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    runs: list[dict] = []
+    baseline_kb: dict[str, int] = {}
+    final_kb: dict[str, int] = {}
+    exited: list[str] = []
+    started = time.monotonic()
+    try:
+        with NodeProcesses(domain_id, log_dir=out) as processes:
+            nodes = processes.start_graph(graph, cell_parameters(
+                {"seed": args.first_seed, "real_time_factor": args.rtf}, args.time_limit,
+                overrides))
+
+            def memory() -> dict[str, int]:
+                return {n: process_tree_rss_kb(p.popen.pid) for n, p in nodes.items()}
+
+            def alive():
+                try:
+                    check_alive(nodes)
+                except NodeExited as error:
+                    exited.extend(error.names)
+                    raise
+
+            cell = CellClient(context)
+            attempts = 0
+            seed = args.first_seed
+            try:
+                while attempts < args.picks:
+                    result = run_scene(cell, seed, "async", len(runs) + 1,
+                                       60.0 + args.time_limit / max(args.rtf, 0.5), alive)
+                    runs.append(result)
+                    before = attempts
+                    attempts += result["attempts"]
+                    if before < args.baseline_picks <= attempts or (
+                            args.baseline_picks == 0 and not baseline_kb):
+                        baseline_kb = memory()
+                    console.print(
+                        f"seed {seed}: {result['objects_transferred']}/"
+                        f"{result['objects_total']} transferred, {result['attempts']} attempts "
+                        f"({result['failed_attempts']} failed), {attempts}/{args.picks} picks, "
+                        f"{(time.monotonic() - started) / 60:.1f} min; stop: "
+                        f"{result['stop_reason']}")
+                    seed += 1
+                final_kb = memory()
+            except BenchError as error:  # a node died or stopped answering: an unrecovered fault
+                console.print(f"[red]stopped: {error}")
+                if not exited:
+                    exited.append(f"no answer: {error}")
+            cell.node.destroy_node()
+            processes.stop_all()
+    finally:
+        rclpy.try_shutdown(context=context)
+    figures = soak_figures(runs, baseline_kb, final_kb, exited)
+    report = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "date": datetime.date.today().isoformat(),
+        "picks_requested": args.picks,
+        "baseline_picks": args.baseline_picks,
+        "first_seed": args.first_seed,
+        "real_time_factor": args.rtf,
+        "parameters": overrides,
+        "wall_s": time.monotonic() - started,
+        **figures,
+        "runs": [{k: r[k] for k in ("seed", "objects_total", "objects_transferred",
+                                    "objects_lost", "attempts", "failed_attempts",
+                                    "picks_per_hour", "stop_reason")} for r in runs],
+    }
+    console.print_json(json.dumps({k: v for k, v in report.items() if k != "runs"}))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as stream:
+            json.dump(report, stream, indent=2, default=float)
+    return 0 if figures["unrecovered_faults"] == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,174 @@
+"""Where in the target bin the next object goes. No rclpy here.
+
+The target camera's height grid (cell_core.height_grid), read a cycle late, plus the objects let
+go since that look, is the pile. A held object's footprint (the box it fills in tool axes, seen
+from above: a rectangle turned as the tool is over the slot it arrives at) is tried at every
+position, on a 1 cm lattice, where it lies wholly inside the bin's walls with a margin and within
+``reach_m`` of a slot (the planner's precomputed configurations over the target bin, from which
+the lowering runs straight, diagonally if need be). The spot kept is the lowest support, then the
+flattest (least difference between the highest and the mean top under the footprint), then the
+least turn of the cup (it turns on the way down to line the footprint up with the bin's length
+or width where that gives a lower or flatter support: a large box held askew fits only lined
+up), then the one whose footprint reaches least far from the bin's -x wall, then from its -y
+wall (bottom-left fill, as packing heuristics do: objects set down in the middle or in every
+corner first cut the floor into pieces too small for the large ones that come later), then the
+nearest its slot. Inside the walls, an object that lands tilted or slides stays in the bin; on
+the lowest support the pile fills from the floor up instead of growing a heap that spills.
+Before all of these: an object set on the pile (not the floor) that will stand above the rim
+goes no nearer a wall than ``high_wall_margin_m`` where any spot allows it (a can and a jar let
+go on a pile above the rim against the -x wall, where the fill starts, rolled off over it). On
+the floor the walls hold it: a tall box stood upright goes against them, not into the middle,
+where it cut the floor into pieces too small for a shoe box.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cell_core.height_grid import HeightGrid
+
+LATTICE_M = 0.01  # spacing of the positions tried [m]
+SUPPORT_ROUND_M = 0.01  # supports this close count as equally low [m]
+FILL_ROUND_M = 0.02  # footprint edges this close count as equally far along the fill [m]
+ON_PILE_M = 0.02  # a support this far above the lowest cell is on the pile, not the floor [m]
+
+
+@dataclass(frozen=True)
+class LetGo:
+    """An object let go in the target bin that the target camera has not seen yet: its footprint
+    where it was let go, its top as it was held (on the support chosen for it)."""
+    index: int  # the pick's index
+    xy_world: np.ndarray  # where the tool let go [m]
+    x_axis_world: np.ndarray  # the footprint's x axis (the tool's), world xy
+    footprint_m: tuple[float, float]  # its extents along that axis and across it [m]
+    top_z_m: float  # [m]
+
+
+@dataclass(frozen=True)
+class PlaceChoice:
+    slot: str  # the named configuration over the target bin the lowering starts from
+    xy_world: np.ndarray  # the tool's position when the object is let go [m]
+    support_z_m: float | None  # highest top under the footprint [m]; None: not known
+    turn_rad: float = 0.0  # the cup's turn about its axis on the way down, from the slot's
+    x_axis_world: np.ndarray | None = None  # the footprint's x axis (the tool's) when let go
+
+
+def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str, np.ndarray],
+                 footprint_m: tuple[float, float], inner_size_m: tuple[float, float],
+                 wall_margin_m: float, reach_m: float, unseen_z_m: float,
+                 height_m: float = 0.0, high_wall_margin_m: float = 0.0,
+                 footprint_yaw_rad: float = 0.0) -> PlaceChoice | None:
+    """The best spot for a footprint of ``footprint_m`` (its extents along its own axes, the
+    first ``footprint_yaw_rad`` from the tool's x about the tool's z: the held object's own
+    outline, not its bounding box in tool axes, which for a box held askew is far larger) in the
+    bin of ``heights`` (its measured centre and yaw; ``inner_size_m`` its inner length and
+    width). ``slots_world``: slot name -> the tool's pose there (4x4, world). Cells the camera
+    did not see count as ``unseen_z_m`` (the rim: nothing known). An object ``height_m`` tall
+    set on the pile whose top would stand above ``unseen_z_m`` avoids spots nearer a wall than
+    ``high_wall_margin_m``. None when the footprint fits nowhere (larger than the bin less
+    its margins)."""
+    c, s = np.cos(heights.yaw_rad), np.sin(heights.yaw_rad)
+    to_bin = np.array([[c, s], [-s, c]])  # world xy -> bin xy (about the bin's centre)
+    centre = np.asarray(heights.center_xy_m, dtype=float)
+    cells = _cell_centres_bin(heights)
+    tops = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)
+    cell_tops = tops.ravel()
+    floor_z = float(np.min(cell_tops))  # the lowest seen: the floor, or the pile's lowest
+    half_l, half_w = inner_size_m[0] / 2 - wall_margin_m, inner_size_m[1] / 2 - wall_margin_m
+    best, best_key = None, None
+    for name, tool_world, turn in _turned_slots(slots_world, to_bin, footprint_yaw_rad):
+        slot_bin = to_bin @ (tool_world[:2, 3] - centre)
+        axis_x = to_bin @ footprint_axis_world(tool_world, footprint_yaw_rad + turn)
+        axis_y = np.array([-axis_x[1], axis_x[0]])
+        hx, hy = footprint_m[0] / 2, footprint_m[1] / 2
+        reach_x = hx * abs(axis_x[0]) + hy * abs(axis_y[0])  # the footprint's half extents
+        reach_y = hx * abs(axis_x[1]) + hy * abs(axis_y[1])  # along the bin's axes
+        if reach_x > half_l or reach_y > half_w:
+            continue
+        xs = np.arange(-half_l + reach_x, half_l - reach_x + 1e-9, LATTICE_M)
+        ys = np.arange(-half_w + reach_y, half_w - reach_y + 1e-9, LATTICE_M)
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        spots = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        spots = spots[np.linalg.norm(spots - slot_bin, axis=1) <= reach_m]
+        if not len(spots):
+            continue
+        offsets = cells[None, :, :] - spots[:, None, :]
+        grow = heights.cell_m / 2  # a cell the footprint touches counts
+        under = ((np.abs(offsets @ axis_x) <= hx + grow) & (np.abs(offsets @ axis_y) <= hy + grow))
+        highest = np.where(under, cell_tops[None, :], -np.inf).max(axis=1)
+        mean = (np.where(under, cell_tops[None, :], 0.0).sum(axis=1)
+                / np.maximum(under.sum(axis=1), 1))
+        # Bottom-left fill: from the -x wall, then the -y wall, so the floor left free stays
+        # in one piece for the large objects that come later.
+        # A turn of the cup (it costs time) only for a lower or flatter support.
+        to_wall = np.minimum(inner_size_m[0] / 2 - (np.abs(spots[:, 0]) + reach_x),
+                             inner_size_m[1] / 2 - (np.abs(spots[:, 1]) + reach_y))
+        spills = (highest > floor_z + ON_PILE_M) & (highest + height_m > unseen_z_m) & (
+            to_wall < high_wall_margin_m - 1e-9)
+        keys = np.stack([spills.astype(float), np.round(highest / SUPPORT_ROUND_M),
+                         np.round((highest - mean) / SUPPORT_ROUND_M),
+                         np.full(len(spots), round(abs(turn), 3)),
+                         np.round((spots[:, 0] - reach_x + half_l) / FILL_ROUND_M),
+                         np.round((spots[:, 1] - reach_y + half_w) / FILL_ROUND_M),
+                         np.linalg.norm(spots - slot_bin, axis=1)], axis=1)
+        i = int(np.lexsort(keys.T[::-1])[0])
+        key = tuple(keys[i])
+        if best_key is None or key < best_key:
+            best_key = key
+            best = PlaceChoice(name, centre + to_bin.T @ spots[i], float(highest[i]), turn,
+                               to_bin.T @ axis_x)
+    return best
+
+
+def footprint_axis_world(tool_world: np.ndarray, yaw_in_tool_rad: float) -> np.ndarray:
+    """World xy unit direction of the tool-frame axis ``yaw_in_tool_rad`` from the tool's x
+    about the tool's z (the cup's turn, task_node.grasp.turned_about_z, adds to it). With the
+    tool pointing down, a positive angle turns clockwise seen from above."""
+    c, s = np.cos(yaw_in_tool_rad), np.sin(yaw_in_tool_rad)
+    axis = c * tool_world[:2, 0] + s * tool_world[:2, 1]
+    return axis / max(float(np.linalg.norm(axis)), 1e-9)
+
+
+def _turned_slots(slots_world, to_bin, footprint_yaw_rad: float):
+    """(slot, tool pose, cup turn) to try: as the tool arrives, and turned the least that lines
+    the footprint up with the bin's length, and with its width (a box askew in a bin wastes
+    the floor beside it, and a large one fits only lined up)."""
+    for name, tool_world in sorted(slots_world.items()):
+        axis_x = to_bin @ footprint_axis_world(tool_world, footprint_yaw_rad)
+        askew = float(np.arctan2(axis_x[1], axis_x[0]))
+        # A turn about the tool's z turns the footprint this way seen from above (the bin's z).
+        sense = 1.0 if tool_world[2, 2] >= 0.0 else -1.0
+        turns = {0.0}
+        for target in (0.0, np.pi / 2):
+            turn = (sense * (target - askew) + np.pi / 2) % np.pi - np.pi / 2  # [-90, 90) deg
+            turns.add(round(turn, 6))
+        for turn in sorted(turns, key=abs):
+            yield name, tool_world, turn
+
+
+def _cell_centres_bin(heights: HeightGrid) -> np.ndarray:
+    rows, cols = heights.top_z_m.shape
+    xs = (np.arange(rows) + 0.5) * heights.cell_m - rows * heights.cell_m / 2
+    ys = (np.arange(cols) + 0.5) * heights.cell_m - cols * heights.cell_m / 2
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m) -> np.ndarray:
+    """The grid's tops (unseen cells at ``unseen_z_m``), raised under the footprint of every
+    object let go since the look (the cells it touches) to its top."""
+    tops = np.where(np.isfinite(heights.top_z_m), heights.top_z_m, unseen_z_m)
+    cells = cells_bin.reshape(*tops.shape, 2)
+    for placed in let_go:
+        at = to_bin @ (np.asarray(placed.xy_world, dtype=float) - centre)
+        axis_x = to_bin @ np.asarray(placed.x_axis_world, dtype=float)[:2]
+        axis_x = axis_x / max(np.linalg.norm(axis_x), 1e-9)
+        axis_y = np.array([-axis_x[1], axis_x[0]])
+        offsets = cells - at
+        grow = heights.cell_m / 2
+        under = ((np.abs(offsets @ axis_x) <= placed.footprint_m[0] / 2 + grow)
+                 & (np.abs(offsets @ axis_y) <= placed.footprint_m[1] / 2 + grow))
+        tops = np.where(under, np.maximum(tops, placed.top_z_m), tops)
+    return tops

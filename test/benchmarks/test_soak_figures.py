@@ -1,0 +1,49 @@
+"""The soak bench's own arithmetic, without a graph: memory of a process tree read from a
+/proc laid out by hand, growth, and the figures against issue 6's targets."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from benchmarks.bench_soak import (
+    PAGE_KB,
+    BenchError,
+    memory_growth,
+    process_tree_rss_kb,
+    soak_figures,
+)
+
+
+def _proc(tmp_path, pid: int, ppid: int, pages: int, comm: str = "python3") -> None:
+    folder = tmp_path / str(pid)
+    folder.mkdir()
+    (folder / "stat").write_text(f"{pid} ({comm}) S {ppid} {pid} {pid} 0 -1 4194560\n")
+    (folder / "statm").write_text(f"{pages * 3} {pages} 100 1 0 50 0\n")
+
+
+def test_a_process_tree_counts_its_children_and_nothing_else(tmp_path):
+    _proc(tmp_path, 100, 1, 1000, "sim_bridge (node)")  # spaces and parentheses in comm
+    _proc(tmp_path, 101, 100, 200)  # its render worker
+    _proc(tmp_path, 102, 101, 30)  # and one below that
+    _proc(tmp_path, 200, 1, 5000)  # another node
+    (tmp_path / "self").mkdir()  # not a pid
+    assert process_tree_rss_kb(100, str(tmp_path)) == 1230 * PAGE_KB
+    assert process_tree_rss_kb(200, str(tmp_path)) == 5000 * PAGE_KB
+    os.remove(tmp_path / "102" / "statm")  # ended while read
+    assert process_tree_rss_kb(100, str(tmp_path)) == 1200 * PAGE_KB
+
+
+def test_growth_and_targets():
+    assert memory_growth({"a": 100, "b": 200}, {"a": 105, "b": 260}) == pytest.approx(
+        {"a": 0.05, "b": 0.30})
+    with pytest.raises(BenchError, match="one end only"):
+        memory_growth({"a": 100}, {"b": 100})
+    run = {"seed": 1, "objects_total": 12, "objects_transferred": 12, "objects_lost": 0,
+           "attempts": 100, "failed_attempts": 1, "stop_reason": "source bin empty"}
+    good = soak_figures([run] * 10, {"a": 100}, {"a": 109}, [])
+    assert good["success_rate"] == pytest.approx(0.99) and all(good["targets"].values())
+    bad = soak_figures([run, dict(run, failed_attempts=5, stop_reason="failed: no lift")],
+                       {"a": 100}, {"a": 111}, ["planner_node"])
+    assert bad["unrecovered_faults"] == 2 and not any(bad["targets"].values())

@@ -1,0 +1,33 @@
+"""The cell's node processes still running in a domain, found in /proc (to prove none is left)."""
+
+from __future__ import annotations
+
+import os
+
+MARKS = (b"cell_core.node_entry", b"multiprocessing.spawn", b"cell_launcher.")
+
+
+def cell_processes(domain_id: int, marks=MARKS) -> list[int]:
+    """PIDs of the cell's processes running in ``domain_id``: nodes, their spawned workers (the
+    sim bridge's render worker), the recorder and the live view, by command line and
+    environment."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as stream:
+                command = stream.read().replace(b"\0", b" ")
+            with open(f"/proc/{entry}/environ", "rb") as stream:
+                environment = stream.read().split(b"\0")
+        except OSError:
+            continue
+        in_domain = f"ROS_DOMAIN_ID={domain_id}".encode() in environment
+        if in_domain and any(mark in command for mark in marks):
+            found.append(int(entry))
+    return found
+
+
+def node_processes(domain_id: int) -> list[int]:
+    """PIDs of the node processes alone (what the launcher starts for the graph's nodes)."""
+    return cell_processes(domain_id, marks=(b"cell_core.node_entry",))

@@ -1,0 +1,94 @@
+"""A motion-only dry run: planner_node, perception_node and task_node against mock_driver_node
+(no physics) whose cameras replay frames recorded from the simulator moments before.
+
+The replayed bin never empties and the vacuum mirrors the suction command, so the task node runs
+pick cycles until its time limit; what is checked is that the cycle runs end to end on a second
+driver: every phase, every trajectory accepted (a perfect-tracking driver must never have to
+refuse one), and the task's report agreeing with what the driver executed.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from graph_probe import GraphProbe
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from cell_launcher.processes import NodeProcesses, recorder_command, stop_process
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TIME_LIMIT_S = 45.0  # of the mock's time (wall time)
+
+
+def _record_frames(ros_context, domain_id, directory) -> str:
+    path = str(directory / "frames.mcap")
+    with NodeProcesses(domain_id, log_dir=str(directory)) as processes:
+        recorder = processes.start("cell_recorder", recorder_command(path, 1000.0))
+        sim = processes.start_node("sim_bridge_node", parameters={
+            "seed": 3, "object_count": 5, "real_time_factor": 1.0})
+        probe = GraphProbe(ros_context, "frame_recording_probe")
+        try:
+            for camera in ("source_camera", "target_camera"):
+                probe.subscribe_camera(camera)
+            probe.wait_for(lambda: probe.get("source_camera/depth") and probe.get(
+                "target_camera/depth"), 90.0, "frames from both cameras")
+            probe.wait_sim_time(2.0)  # a few frames each
+        except TimeoutError as error:
+            raise AssertionError(f"{error}\n{sim.output()[-2000:]}") from error
+        finally:
+            probe.close()
+        assert stop_process(recorder) == 0, recorder.output()[-2000:]
+    return path
+
+
+@pytest.mark.timeout(600)
+def test_pick_cycles_run_motion_only_on_the_mock_driver(ros_context, domain_id, tmp_path,
+                                                        robot_description_ok):
+    frames = _record_frames(ros_context, domain_id, tmp_path)
+    with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
+        nodes = {
+            "mock": processes.start_node("mock_driver_node", parameters={"frames_mcap": frames}),
+            "planner": processes.start_node("planner_node", parameters={
+                "library_grid_points": 1, "rrt_star_budget_s": 0.5,
+                "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True}),
+            "perception": processes.start_node("perception_node"),
+            "task": processes.start_node("task_node", parameters={"time_limit_s": TIME_LIMIT_S}),
+        }
+        probe = GraphProbe(ros_context, "dry_run_probe")
+        got: dict = {}
+        lock = threading.Lock()
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                if status.name == "mock_driver_node: arm_controller":
+                    with lock:
+                        got["controller"] = {v.key: v.value for v in status.values}
+        probe.node.create_subscription(String, "task/report", lambda m: got.update(
+            report=json.loads(m.data)), LATCHED)
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+        try:
+            try:
+                probe.wait_for(lambda: "report" in got, 300.0, "the task node's report")
+                probe.wait_sim_time(1.5)  # the driver's next diagnostics
+            except TimeoutError as error:
+                logs = "\n".join(f"--- {n}:\n{p.output()[-2000:]}" for n, p in nodes.items())
+                raise AssertionError(f"{error}\n{logs}") from error
+        finally:
+            probe.close()
+    report, controller = got["report"], got["controller"]
+    (tmp_path / "report.json").write_text(json.dumps(report, indent=1))  # kept for a failure
+    assert report["stop_reason"].startswith("scene time limit"), report["stop_reason"]
+    done = [p for p in report["picks"] if p["result"] == "transferred"]
+    assert done, [p["result"] for p in report["picks"]]
+    phases = {name for name, *_ in done[0]["phases"]}
+    assert {"descend", "grasp", "lift", "transfer", "place"} <= phases, phases
+    labels = {label for *_, label in report["motion"]}
+    assert {"to source", "descend", "lift", "transfer", "place", "return"} <= labels, labels
+    # Every motion the task sent was a valid trajectory for the driver, and it ran them all.
+    assert controller["rejected"] == "0", controller
+    assert int(controller["accepted"]) == len(report["motion"]), (controller, report["motion"])

@@ -1,0 +1,170 @@
+"""Issue 6, supervision: perception_node, planner_node or task_node killed with SIGKILL at a
+random moment of a 10-object run (the task node's first run: the moment the cup seals, low in
+the source bin) is respawned by the launcher's supervisor (the one ./cell demo
+uses) and the run goes on: every object reaches the target bin and none is lost on the way, no
+pick comes from a frame older than its request, and the cell is working again within 5 s of the
+respawned node being up. An object that falls off the target bin's pile later (a full bin's
+placement physics, issue 5, not the restart) is counted and printed. CELL_RESTART_RUNS
+(default 3) sets the runs per node."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import threading
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from graph_probe import GraphProbe
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from cell_core.node_graph import NodeLaunch
+from cell_launcher.demo import ObjectEvents
+from cell_launcher.processes import NodeProcesses, node_command
+from cell_launcher.supervisor import Supervisor
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RUNS = int(os.environ.get("CELL_RESTART_RUNS", "3"))
+OBJECTS = 10
+RESUME_S = 5.0
+# The answer that shows the respawned node at work: perception's and the planner's first answer,
+# the task node's first phase after it started.
+WORKING_TOPIC = {"perception_node": "perception/status", "planner_node": "planner/status",
+                 "task_node": "task/status"}
+# A topic each node subscribes to: its subscription there is the respawned node being up.
+LISTENS_ON = {"perception_node": "/perception/detect", "planner_node": "/planner/joint_request",
+              "task_node": "/planner/trajectory"}
+
+
+def _start_cell(processes, tmp_path, seed: int) -> dict:
+    parameters = {
+        "sim_bridge_node": {"seed": seed, "object_count": OBJECTS, "real_time_factor": 0.0},
+        "planner_node": {"library_grid_points": 1, "rrt_star_budget_s": 0.5,
+                         "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True},
+        "perception_node": {},
+        "task_node": {"time_limit_s": 600.0},
+    }
+    return {name: processes.start(name, node_command(name, parameters=values))
+            for name, values in parameters.items()}
+
+
+@pytest.mark.timeout(60 * 40)
+@pytest.mark.parametrize("run", range(RUNS))
+@pytest.mark.parametrize("killed", ["perception_node", "planner_node", "task_node"])
+def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, tmp_path,
+                                                       robot_description_ok, killed, run):
+    rng = random.Random(f"{killed}-{run}")
+    seed = 20 + run
+    launches = [NodeLaunch(name, (), respawn=True, respawn_delay_s=1.0, respawn_max_retries=2)
+                for name in WORKING_TOPIC] + [NodeLaunch("sim_bridge_node", ())]
+    got: dict = {"working": []}
+    lock = threading.Lock()
+
+    def keep(key, value):
+        with lock:
+            got[key] = value
+
+    def working(msg):
+        with lock:
+            got["working"].append((time.monotonic(), msg))
+    with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
+        nodes = _start_cell(processes, tmp_path, seed)
+        supervisor = Supervisor(processes, nodes, launches)
+        probe = GraphProbe(ros_context, "restart_probe")
+        probe.node.create_subscription(String, "task/report",
+                                       lambda m: keep("report", json.loads(m.data)), LATCHED)
+        places = ObjectEvents()  # where each object went
+
+        def on_summary(msg):
+            values = {v.key: v.value for v in msg.values}
+            keep("summary", values)
+            with lock:
+                places.update(values)
+        probe.node.create_subscription(DiagnosticStatus, "sim/scene_summary", on_summary, 10)
+        probe.node.create_subscription(DiagnosticStatus, WORKING_TOPIC[killed], working, 50)
+
+        def step() -> None:
+            failed = supervisor.check()
+            assert not failed, "\n".join(f"--- {n}:\n{nodes[n].output()[-3000:]}"
+                                         for n in failed)
+        try:
+            def moving():
+                step()
+                with lock:
+                    summary = got.get("summary", {})
+                return int(summary.get("count_in_target_bin", 0)) >= 1
+            probe.wait_for(moving, 400.0, "the first object in the target bin", period_s=0.1)
+            if killed == "task_node" and run == 0:
+                # The hardest moment for the task node: the cup has just sealed, down in the
+                # source bin, so the respawned one starts low, holding an object it never saw.
+                def sealed():
+                    step()
+                    with lock:
+                        return int(got.get("summary", {}).get("count_held", 0)) >= 1
+                probe.wait_for(sealed, 120.0, "an object held", period_s=0.02)
+            else:
+                time.sleep(rng.uniform(0.0, 8.0))  # a random moment of the run
+            os.killpg(nodes[killed].popen.pid, signal.SIGKILL)
+            def subscriptions() -> int:
+                return sum(i.node_name == killed for i in
+                           probe.node.get_subscriptions_info_by_topic(LISTENS_ON[killed]))
+            before = subscriptions()  # DDS lists the killed one until its lease runs out
+            probe.wait_for(lambda: step() or supervisor.respawns[killed] == 1, 30.0,
+                           f"{killed} respawned", period_s=0.05)
+            respawned_s = time.monotonic()
+            probe.wait_for(lambda: step() or subscriptions() > before or (
+                subscriptions() >= 1 and before == 0), 60.0, f"the respawned {killed} up",
+                           period_s=0.05)
+            up_s = time.monotonic()
+            probe.wait_for(lambda: step() or got.get("report"), 600.0,
+                           "the report of the run", period_s=0.1)
+            report = got["report"]
+            end_s = report["end_s"]
+            probe.wait_for(lambda: float(got.get("summary", {}).get("sim_time_s", 0)) > end_s,
+                           30.0, "the scene summary after the run")
+            summary = got["summary"]
+            with lock:
+                paths = places.paths()
+                # Since the respawn (the killed node sends nothing then): the discovery of the
+                # subscription can come after the respawned node's first answer.
+                since = [t for t, _ in got["working"] if t >= respawned_s]
+                first_work_s = since[0] if since else None
+            logs = {n: p.output() for n, p in nodes.items()}
+        finally:
+            probe.close()
+    (tmp_path / "report.json").write_text(json.dumps(report, indent=1))
+    context = (f"killed {killed}: stop reason {report['stop_reason']!r}, peer losses "
+               f"{report.get('peer_losses')}, requests sent again "
+               f"{report.get('requests_sent_again')}; the report is in {tmp_path}\n"
+               f"--- task log:\n{logs['task_node'][-3000:]}")
+    assert supervisor.respawns[killed] == 1 and all(
+        supervisor.respawns[n] == 0 for n in WORKING_TOPIC if n != killed), supervisor.events
+    assert not report["stop_reason"].startswith("failed"), context
+    assert summary["count_held"] == "0", (summary, context)
+    if killed == "task_node" and run == 0:
+        assert report.get("put_back_at_start"), ("killed holding, not put back", context)
+    # Every object reached the target bin, and none was lost on the way (from the source bin or
+    # the cup: what a restart could cause). One that left the target bin later fell off the
+    # pile there (placement physics, issue 5): counted and printed, not a restart failure.
+    assert len(paths) == OBJECTS, paths
+    never_placed = {o: p for o, p in paths.items() if "in_target_bin" not in p}
+    assert not never_placed, (never_placed, context)
+    fell_off_pile = [o for o, p in paths.items() if p[-1] != "in_target_bin"]
+    assert int(summary["count_in_target_bin"]) == OBJECTS - len(fell_off_pile), summary
+    stale = [d for d in report["detections"] if d[1] is not None and d[1] < d[0] - 1e-6]
+    assert not stale, stale
+    assert first_work_s is not None, f"{killed} never worked after its respawn"
+    # From the respawned node up (subscribed: its imports and set-up done, which is the
+    # process's start-up, seconds on this machine) to the cell working with it again.
+    resumed_s = max(first_work_s - up_s, 0.0)
+    print(f"{killed} run {run}: up {up_s - respawned_s:.1f} s after the respawn, working "
+          f"again {resumed_s:.1f} s after that; peer losses {report.get('peer_losses')}, "
+          f"requests sent again {report.get('requests_sent_again')}, put back "
+          f"{report.get('put_back_at_start')}, stirs {len(report.get('stirs', []))}; "
+          f"{len(fell_off_pile)} fell off the target pile afterwards")
+    assert resumed_s < RESUME_S, resumed_s

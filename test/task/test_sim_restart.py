@@ -1,0 +1,126 @@
+"""Issue 6, item 3: sim_bridge_node killed with SIGKILL mid-move. The launcher's supervisor
+respawns it, and with ``state_file`` it resumes the world it saved (sim_bridge_node/
+world_state.py) as a real driver's cell would be found: objects where they lay, the arm where it
+stood, suction off. The task node notices within 1.5 s, sends nothing until joint states are
+back, plans the interrupted move again and finishes the run. An object held at the crash falls
+when the suction goes off; the report's picks say what became of it (dropped, then re-picked),
+and the scene summary where it ended."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from driver_watch import DriverWatch
+from graph_probe import GraphProbe
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from cell_core.node_graph import NodeLaunch
+from cell_launcher.processes import NodeProcesses
+from cell_launcher.supervisor import Supervisor
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SEED, OBJECTS = 4, 6
+DETECT_S = 1.5
+MID_MOVE_S = 0.3  # after a trajectory is sent: the arm is moving
+
+
+@pytest.mark.timeout(900)
+def test_killed_simulator_is_respawned_resumes_its_world_and_the_run_finishes(
+        ros_context, domain_id, tmp_path, robot_description_ok):
+    state_file = str(tmp_path / "sim_state.json")
+    got: dict = {}
+    lock = threading.Lock()
+    with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
+        nodes = {
+            "sim_bridge_node": processes.start_node("sim_bridge_node", parameters={
+                "seed": SEED, "object_count": OBJECTS, "real_time_factor": 1.0,
+                "state_file": state_file}),
+            "planner_node": processes.start_node("planner_node", parameters={
+                "library_grid_points": 1, "rrt_star_budget_s": 0.5,
+                "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True}),
+            "perception_node": processes.start_node("perception_node"),
+            "task_node": processes.start_node("task_node", parameters={"mode": "async"}),
+        }
+        launches = [NodeLaunch("sim_bridge_node", (), respawn=True, respawn_delay_s=1.0,
+                               respawn_max_retries=1)] + [
+            NodeLaunch(name, ()) for name in nodes if name != "sim_bridge_node"]
+        supervisor = Supervisor(processes, nodes, launches)
+        probe = GraphProbe(ros_context, "sim_restart_probe")
+
+        watch = DriverWatch(probe.node)
+
+        def on_summary(msg):
+            values = {v.key: v.value for v in msg.values}
+            with lock:
+                got["summary"] = values
+                got.setdefault("held_at", {})
+                if got.get("killed_s") is None:
+                    got["held_at"] = {k: v for k, v in values.items()
+                                      if k.startswith("object_") and v.endswith(" held")}
+        probe.node.create_subscription(String, "task/report", lambda m: got.update(
+            report=json.loads(m.data)), LATCHED)
+        probe.node.create_subscription(DiagnosticStatus, "sim/scene_summary", on_summary, 10)
+
+        def step():
+            failed = supervisor.check()
+            assert not failed, "\n".join(f"--- {n}:\n{nodes[n].output()[-3000:]}"
+                                         for n in failed)
+        try:
+            probe.wait_for(lambda: step() or int(got.get("summary", {}).get(
+                "count_in_target_bin", 0)), 400.0, "the first object in the target bin",
+                period_s=0.1)
+            sent_before = watch.sent()
+            probe.wait_for(lambda: watch.sent() > sent_before, 60.0, "a trajectory sent")
+            time.sleep(MID_MOVE_S)
+            with lock:
+                got["killed_s"] = time.monotonic()
+                last_joint_s = probe.clock_s
+                held = dict(got["held_at"])
+            os.killpg(nodes["sim_bridge_node"].popen.pid, signal.SIGKILL)
+            killed_s = got["killed_s"]
+            probe.wait_for(lambda: watch.silent_at, 10.0, "the task node's driver loss")
+            probe.wait_for(lambda: step() or supervisor.respawns["sim_bridge_node"] == 1, 30.0,
+                           "the simulator respawned", period_s=0.05)
+            # Back as the task node hears it (this probe may discover the new process later).
+            probe.wait_for(lambda: step() or watch.back_at, 120.0,
+                           "the task node hearing the respawned simulator", period_s=0.05)
+            back_s = watch.back_at
+            sent_while_down = watch.sent_between(watch.silent_at, back_s)
+            probe.wait_for(lambda: step() or probe.clock_s > last_joint_s, 60.0,
+                           "joint states from the respawned simulator", period_s=0.05)
+            probe.wait_for(lambda: step() or got.get("report"), 600.0, "the report",
+                           period_s=0.1)
+            report = got["report"]
+            probe.wait_for(lambda: float(got.get("summary", {}).get("sim_time_s", 0))
+                           > report["end_s"], 30.0, "the scene summary after the run")
+            summary = got["summary"]
+            sim_log = supervisor.running["sim_bridge_node"].output()
+        finally:
+            probe.close()
+    detected_s = watch.silent_at - killed_s
+    context = (f"stop reason {report['stop_reason']!r}; held at the kill {held}; summary "
+               f"{summary}\n--- sim log:\n{sim_log[-3000:]}")
+    print(f"simulator killed: noticed {detected_s:.2f} s later, back {back_s - killed_s:.1f} s "
+          f"later; driver losses {report['driver_losses']}; held at the kill {held}; "
+          f"picks {[p['result'] for p in report['picks']]}")
+    assert detected_s <= DETECT_S, detected_s
+    assert not sent_while_down, sent_while_down
+    assert "resumed the world saved at sim time" in sim_log, sim_log[-3000:]
+    assert report["driver_losses"] and report["driver_losses"][0][1] is not None, report
+    assert not report["stop_reason"].startswith("failed"), context
+    assert summary["count_held"] == "0", context
+    # Every object ends in the target bin; only one held at the crash may be lost, and the
+    # report then shows the drop.
+    outside = {k: v for k, v in summary.items()
+               if k.startswith("object_") and not v.endswith(" in_target_bin")}
+    assert set(outside) <= set(held), (outside, context)
+    if outside:
+        assert any(p["result"] == "dropped" for p in report["picks"]), context
