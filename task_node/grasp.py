@@ -119,3 +119,40 @@ def footprint_in_tool(seen: SeenObject, tool_pose_world: np.ndarray,
     # About the cup's axis, as the placement sets it down (the cup a little off the centre).
     return (2 * float(np.max(np.abs(along))) + margin_m,
             2 * float(np.max(np.abs(across))) + margin_m, yaw)
+
+
+GRAVITY_M_S2 = 9.81
+
+
+def carry_speed(mass_kg: float, centre_in_tool_m: np.ndarray, holding_force_n: float,
+                cup_radius_m: float, shear_friction: float,
+                full_speed_acceleration_m_s2: float, slowest: float) -> float:
+    """The share of the joint limits at which a held object stays on the cup (1: full speed).
+
+    The cup carries m (a - g) at the object's centre ``centre_in_tool_m`` (tool axes, z from the
+    lip down): the pull along its axis, a shear across it that the lip holds up to
+    ``shear_friction`` x its holding force (the vacuum-gripper makers' rule of thumb, 0.5), and a
+    peel moment about the lip that it holds up to holding force x cup radius. Held still, cup
+    down: load m g (1 + offset / r), the offset being the centre's distance from the cup's axis.
+    Each m/s^2 of tool acceleration adds m (1 / friction + depth / r) across the axis, or
+    m (1 + offset / r) along it. The tool's peak acceleration is taken to scale with the share
+    of the limits, ``full_speed_acceleration_m_s2`` at full speed: the speed returned keeps the
+    peak load at the holding force. A shoe box held at its face centre (0.6 kg, 5 cm deep on a
+    15 mm cup) gets about half speed; a cube full speed; an object the cup cannot even hold still
+    the slowest."""
+    offset_m = float(np.hypot(centre_in_tool_m[0], centre_in_tool_m[1]))
+    depth_m = max(float(centre_in_tool_m[2]), 0.0)
+    still_n = mass_kg * GRAVITY_M_S2 * (1.0 + offset_m / cup_radius_m)
+    per_acceleration_n = mass_kg * max(1.0 / shear_friction + depth_m / cup_radius_m,
+                                       1.0 + offset_m / cup_radius_m)
+    if still_n >= holding_force_n:
+        return slowest
+    if per_acceleration_n <= 0.0:
+        return 1.0
+    tolerated_m_s2 = (holding_force_n - still_n) / per_acceleration_n
+    return float(np.clip(tolerated_m_s2 / full_speed_acceleration_m_s2, slowest, 1.0))
+
+
+def centre_in_tool(seen: SeenObject, tool_pose_world: np.ndarray) -> np.ndarray:
+    """The seen object's centre (its centre of mass, for a uniform one) in tool axes [m]."""
+    return (seen.pose_world[:3, 3] - tool_pose_world[:3, 3]) @ tool_pose_world[:3, :3]

@@ -154,6 +154,8 @@ class TaskNode(Node):
             bin_insides=tuple(_sure_inside(b) for b in self.cell.bins.values()),
             cup_holding_force_n=float(getattr(self.arm.end_effector, "max_holding_force_n",
                                               TaskSettings.cup_holding_force_n)),
+            cup_radius_m=float(getattr(self.arm.end_effector, "cup_radius_m",
+                                       TaskSettings.cup_radius_m)),
             object_masses_kg=tuple((m.name, m.mass_kg) for m in self.cell.objects.values()))
         self.fatal_error = None
         self._condition = threading.Condition()

@@ -32,6 +32,8 @@ import numpy as np
 from cell_core.errors import CellError
 from task_node.grasp import (
     along_tool_z,
+    carry_speed,
+    centre_in_tool,
     footprint_in_tool,
     held_box_in_tool,
     keep_yaw,
@@ -125,12 +127,18 @@ class TaskSettings:
     place_reach_m: float = 0.25
     place_clearance_m: float = 0.03  # held object's bottom above the rim at release [m]
     largest_extent_m: float = 0.25  # how far a held object no one measured may hang [m]
-    # A heavy object: its weight more than this share of the cup's holding force. Its lift,
-    # transfer and lowering run at heavy_speed of the joint limits (a shoe box, 0.6 kg on a
-    # 40 N cup, was torn off by the peel moment at the lift's and the transfer's peak
-    # accelerations and fell out of the source bin) [1].
-    heavy_load_fraction: float = 0.12
-    heavy_speed: float = 0.5
+    # Lift, transfer and lowering of a held object at the share of the joint limits that keeps
+    # the cup's peak load at its holding force (grasp.carry_speed: its weight, and the shear
+    # and peel moment the tool's acceleration adds about the lip). Before, only objects
+    # heavier than 12 % of the holding force went at half speed: a shoe box, torn off at full
+    # speed by the peel moment; a cereal box held by its end face (its centre 10 cm under the
+    # cup) went at full speed and was torn off too. The full-speed peak acceleration is the
+    # value at which a shoe box held at its face centre gets half speed, which held it in
+    # every bench run; the slowest share bounds what an off-centre pick costs.
+    full_speed_acceleration_m_s2: float = 21.0
+    slowest_carry_speed: float = 0.3
+    cup_radius_m: float = 0.015
+    cup_shear_friction: float = 0.5
     cup_holding_force_n: float = 40.0
     object_masses_kg: tuple[tuple[str, float], ...] = ()  # the catalogue's (name, mass)
     # Where each bin's inside surely is, whatever the scene's spread: (name, centre x, centre y,
@@ -152,6 +160,7 @@ class PickRecord:
     ideal_s: float = 0.0  # sum of the planner's time-optimal durations of its motions
     placement: str = ""  # what the target camera saw after the release
     place_spot: str = ""  # where it was to go: slot, tool x y and the support there [m]
+    carry_speed: float = 1.0  # share of the joint limits it was lifted, carried and lowered at
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
 
@@ -403,9 +412,9 @@ class BinTransferProgram:
             length, width, yaw_rad = footprint
             held = (f"box:{length:.3f},{width:.3f},{box[2]:.3f},{math.degrees(yaw_rad):.1f}"
                     if seen else "envelope")
-            # Lift, transfer and lowering of a heavy object at heavy_speed of the limits.
-            pace = f";speed={settings.heavy_speed}" if seen is not None and \
-                self._heavy(seen.name) else ""
+            speed = self._carry_speed(seen, pick["contact"]) if seen is not None else 1.0
+            pace = f";speed={speed:.2f}" if speed < 1.0 else ""
+            record.carry_speed = speed
             # Ahead of time in both modes: these do not depend on what the cameras see.
             lift_path = [pick["pre"], io.tool_pose(above_source)]
             lift_key = io.plan_cartesian(descend.final_q, lift_path,
@@ -655,12 +664,17 @@ class BinTransferProgram:
         self._execute_replanning(None if rise.failed else rise,
                                  lambda: out(lambda now: over), label, record)
 
-    def _heavy(self, object_name: str) -> bool:
-        """Whether the catalogued ``object_name`` weighs more than heavy_load_fraction of the
-        cup's holding force (unknown names are not)."""
-        mass_kg = dict(self.settings.object_masses_kg).get(object_name, 0.0)
-        return mass_kg * 9.81 > self.settings.heavy_load_fraction * \
-            self.settings.cup_holding_force_n
+    def _carry_speed(self, seen, contact_world: np.ndarray) -> float:
+        """The share of the joint limits the object ``seen``, sealed at ``contact_world``, is
+        carried at (grasp.carry_speed; an uncatalogued one at full speed)."""
+        settings = self.settings
+        mass_kg = dict(settings.object_masses_kg).get(seen.name)
+        if mass_kg is None:
+            return 1.0
+        return carry_speed(mass_kg, centre_in_tool(seen, contact_world),
+                           settings.cup_holding_force_n, settings.cup_radius_m,
+                           settings.cup_shear_friction, settings.full_speed_acceleration_m_s2,
+                           settings.slowest_carry_speed)
 
     def _bin_around(self, tool_xyz_world) -> str | None:
         """The bin the cup is down in: ``tool_xyz_world`` over its sure inside and no higher

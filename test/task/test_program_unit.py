@@ -304,20 +304,52 @@ def test_an_object_held_with_the_cup_down_in_a_bin_is_let_go_there_before_any_mo
         assert task.put_back_at_start.startswith("carried")
 
 
-def test_a_heavy_object_is_lifted_carried_and_lowered_at_the_heavy_speed():
+def test_the_carry_speed_keeps_the_cups_peak_load_within_its_holding_force():
+    from task_node.grasp import carry_speed
+
+    def speed(mass_kg, centre):
+        return carry_speed(mass_kg, np.array(centre), holding_force_n=40.0, cup_radius_m=0.015,
+                           shear_friction=0.5, full_speed_acceleration_m_s2=21.0, slowest=0.3)
+    shoe_box = speed(0.6, [0.0, 0.0, 0.05])  # held at its top face's centre
+    assert 0.45 < shoe_box < 0.55
+    assert speed(0.08, [0.0, 0.0, 0.025]) == 1.0  # a cube
+    # Held by its end face, the centre 10 cm under the cup: slower than flat (2.5 cm).
+    assert speed(0.35, [0.0, 0.0, 0.10]) < 0.7 < speed(0.35, [0.0, 0.0, 0.025]) == 1.0
+    # Off the centre, the weight alone peels: slower, down to the slowest share.
+    assert speed(0.6, [0.03, 0.0, 0.05]) < shoe_box
+    assert speed(0.6, [0.1, 0.0, 0.05]) == 0.3
+    # The peak load at the speed returned is the holding force (the model in the docstring).
+    mass, depth, s = 0.6, 0.05, shoe_box
+    load = mass * 9.81 + mass * 21.0 * s * (1 / 0.5 + depth / 0.015)
+    assert load == pytest.approx(40.0, rel=1e-6)
+
+
+def test_a_held_object_is_lifted_carried_and_lowered_at_its_carry_speed():
+    from task_node.grasp import SeenObject
     from task_node.placement import PlaceChoice
 
-    settings = TaskSettings(object_masses_kg=(("shoe_box", 0.6), ("cube", 0.1)),
+    settings = TaskSettings(object_masses_kg=(("shoe_box", 0.6), ("cube", 0.08)),
                             cup_holding_force_n=40.0)
     task = BinTransferProgram(HoldingIo(), settings)
-    assert task._heavy("shoe_box") and not task._heavy("cube") and not task._heavy("unknown")
+    contact = np.eye(4)
+    contact[:3, :3] = np.diag([1.0, -1.0, -1.0])  # cup down
+    contact[:3, 3] = [0.5, 0.0, 0.10]
+
+    def seen(name, size):
+        pose = np.eye(4)
+        pose[:3, 3] = [0.5, 0.0, 0.10 - size[2] / 2]
+        return SeenObject(name, pose, np.array(size), False)
+    shoe_box = task._carry_speed(seen("shoe_box", [0.25, 0.15, 0.10]), contact)
+    assert 0.45 < shoe_box < 0.55
+    assert task._carry_speed(seen("cube", [0.05, 0.05, 0.05]), contact) == 1.0
+    assert task._carry_speed(seen("unknown", [0.3, 0.3, 0.3]), contact) == 1.0
     io = task.io
     named = {"above_source": np.zeros(7), "above_target": np.ones(7)}
     spot = PlaceChoice("above_target", np.array([0.1, 0.0]), 0.05)
     task._request_place(named["above_source"], spot, named, "box:0.1,0.1,0.1", 0.1,
-                        f";speed={settings.heavy_speed}")
+                        f";speed={shoe_box:.2f}")
     carrying = [c for c in io.calls if "held=" in c[1]]
-    assert carrying and all(f"speed={settings.heavy_speed}" in c[1] for c in carrying)
+    assert carrying and all(f"speed={shoe_box:.2f}" in c[1] for c in carrying)
     returning = [c for c in io.calls if "held=" not in c[1]]
     assert returning and not any("speed" in c[1] for c in returning)  # back empty: full speed
 
