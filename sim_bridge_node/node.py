@@ -341,8 +341,24 @@ class SimBridgeNode(Node):
             if location == "lost" and before not in (None, "lost"):
                 self._say_lost(index, drop.model_name, before)
         self._last_locations = {(self.bridge.seed, i): v for i, v in enumerate(locations)}
+        self._say_hold_ends()
         summary.values = key_values(values)
         self._summary_pub.publish(summary)
+
+    def _say_hold_ends(self) -> None:
+        """Evaluation only: each hold that ended, how, and the largest load the cup carried
+        against its holding force (how near a transfer came to tearing the object off)."""
+        suction = self.bridge.suction
+        ended, suction.hold_log[:] = list(suction.hold_log), []
+        force_n = suction.tool.max_holding_force_n
+        drops = self.bridge.scene.drops
+        for hold in ended:
+            name = drops[hold.object_index].model_name if hold.object_index is not None and \
+                hold.object_index < len(drops) else "?"
+            self.get_logger().info(
+                f"hold of object {hold.object_index} ({name}) from sim {hold.since_s:.2f} s "
+                f"ended by {hold.end.value}: peak load {hold.peak_load_n:.1f} N, "
+                f"{hold.peak_load_n / force_n:.0%} of the holding force")
 
     def _say_lost(self, index: int, model_name: str, before: str) -> None:
         """Evaluation only: where an object fell out, and how fast, next to the tool."""

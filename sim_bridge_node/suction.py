@@ -50,6 +50,17 @@ class HoldEnd(enum.Enum):
 
 
 @dataclass(frozen=True)
+class HoldRecord:
+    """One hold, for evaluation: which object, from when, how it ended, and the largest load
+    the cup carried (an overload ends above the holding force; a release shows the margin)."""
+
+    object_index: int | None
+    since_s: float
+    end: HoldEnd
+    peak_load_n: float
+
+
+@dataclass(frozen=True)
 class SealProbe:
     """What the rim rays found: the body most of them hit, and the share that qualified."""
 
@@ -86,8 +97,11 @@ class SuctionGripper:
         self.held_body: int | None = None
         self.last_hold_end: HoldEnd | None = None
         self.last_load_n = 0.0
+        self.hold_log: list[HoldRecord] = []  # holds ended since the owner last took them
         self._constraint: int | None = None
         self._held_mass_kg = 0.0
+        self._held_since_s = 0.0
+        self._peak_load_n = 0.0
         self._slip_at_s: float | None = None
         # An object that slipped off does not seal again until the suction is switched off:
         # it falls away from the cup, but the step after the slip it still lies under the
@@ -140,6 +154,7 @@ class SuctionGripper:
             return None
         load = self._load_n(dt_s)
         self.last_load_n = load
+        self._peak_load_n = max(self._peak_load_n, load)
         if load > self.tool.max_holding_force_n:
             return self._drop(HoldEnd.OVERLOAD)
         if self._slip_at_s is not None and now_s >= self._slip_at_s:
@@ -160,6 +175,8 @@ class SuctionGripper:
             self._constraint, maxForce=HOLD_FORCE_FACTOR * self.tool.max_holding_force_n)
         self.held_body = body
         self._held_mass_kg = self.client.getDynamicsInfo(body, -1)[0]
+        self._held_since_s = now_s
+        self._peak_load_n = 0.0
         self._previous_velocity = None
         self._acceleration = np.zeros(3)
         self._slip_at_s = None
@@ -167,6 +184,8 @@ class SuctionGripper:
             self._slip_at_s = now_s + float(self.rng.uniform(*SLIP_WINDOW_S))
 
     def _drop(self, why: HoldEnd) -> HoldEnd:
+        self.hold_log.append(HoldRecord(self.world.object_index(self.held_body),
+                                        self._held_since_s, why, self._peak_load_n))
         if self._constraint is not None:
             self.client.removeConstraint(self._constraint)
         self._constraint = None

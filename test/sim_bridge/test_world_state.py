@@ -101,3 +101,43 @@ def test_a_new_bridge_resumes_the_saved_world(cell):
             second.restore_state(_state(seed=4, models=saved.models), 0.0)
     finally:
         second.close()
+
+
+def test_each_hold_is_logged_with_how_it_ended_and_its_peak_load(cell):
+    from sim_bridge_node.suction import HoldEnd
+
+    config = SimBridgeConfig.defaults(seed=3, object_count=2, cameras_enabled=False,
+                                      randomize_bins=False)
+    bridge = SimBridge(cell, config)
+    try:
+        client, body = bridge.client, bridge.world.object_ids[0]
+        mass_kg = client.getDynamicsInfo(body, -1)[0]
+
+        def under_the_cup():  # the object's top face 2 mm into the lip, at rest
+            tool = bridge.world.tool_pose_world()
+            low, high = client.getAABB(body)
+            half_z = (high[2] - low[2]) / 2
+            position = tool[:3, 3] + np.array([0.0, 0.0, -half_z + 0.002])
+            client.resetBasePositionAndOrientation(body, position.tolist(), (0, 0, 0, 1))
+            client.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
+        assert bridge.world.tool_pose_world()[2, 2] < -0.99  # the cup points down at home
+        under_the_cup()
+        bridge.set_suction(True)
+        for _ in range(48):
+            bridge.step()
+        assert bridge.suction.held_body == body
+        bridge.set_suction(False)
+        (released,) = bridge.suction.hold_log
+        assert released.end is HoldEnd.RELEASED and released.object_index == 0
+        assert 0.7 * mass_kg * 9.81 < released.peak_load_n < 1.5 * mass_kg * 9.81, released
+        # Too heavy for the cup: torn off, the peak above the holding force.
+        client.changeDynamics(body, -1, mass=6.0)
+        under_the_cup()
+        bridge.set_suction(True)
+        for _ in range(48):
+            bridge.step()
+        torn = bridge.suction.hold_log[-1]
+        assert torn.end is HoldEnd.OVERLOAD and bridge.suction.held_body is None
+        assert torn.peak_load_n > bridge.suction.tool.max_holding_force_n
+    finally:
+        bridge.close()
