@@ -441,18 +441,25 @@ class TaskNode(Node):
         return self._named
 
     def wait_ready(self) -> dict:
+        started = time.monotonic()
         self._wait(lambda: self._joint is not None and self._vacuum is not None
                    and self._detect_pub.get_subscription_count() > 0
                    and self._suction.service_is_ready(), 60.0,
                    "joint states, the vacuum signal, perception and the gripper")
+        found = time.monotonic()
         # The first call over a fresh service connection is slow: make it before it matters,
         # and keep what the cup holds (a restarted task node finds the arm holding an object
         # in transit; switching the suction off here would drop it between the bins).
         self.set_suction(self._vacuum, timeout_s=30.0)
+        called = time.monotonic()
         # Both bins seen once: the planner builds its motion library where they really are.
         for bin_name in self.cell.bins:
             self.request_detection(self.now_s(), bin_name)
         self._wait(lambda: self._library is not None, 600.0, "the planner's motion library")
+        self.get_logger().info(
+            f"ready after {time.monotonic() - started:.2f} s (wall): the driver, perception "
+            f"and the gripper found in {found - started:.2f} s, the first suction call "
+            f"{called - found:.2f} s, the planner's library {time.monotonic() - called:.2f} s")
         self._named = {k.split("/", 1)[1]: np.array([float(x) for x in v.split(",")])
                        for k, v in self._library.items() if k.startswith("configuration/")}
         return self._named

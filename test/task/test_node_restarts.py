@@ -22,6 +22,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from graph_probe import GraphProbe
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cell_core.node_graph import NodeLaunch
@@ -43,6 +44,26 @@ LISTENS_ON = {"perception_node": "/perception/detect", "planner_node": "/planner
               "task_node": "/planner/trajectory"}
 
 
+def _moved_again(arm: list, since_s: float, rest_rad_s: float = 0.02, rest_s: float = 0.25,
+                 moving_rad_s: float = 0.1) -> tuple[float, float] | None:
+    """(monotonic s, sim s) when the arm first moved (a joint faster than ``moving_rad_s``)
+    after it had rested (every joint slower than ``rest_rad_s`` for ``rest_s`` of sim time:
+    not a corner of the killed node's last trajectory) at or after ``since_s`` (monotonic);
+    None if it did not. ``arm``: (monotonic s, fastest joint, sim s)."""
+    rest_since, rested = None, False
+    for t, speed, sim_s in arm:
+        if t < since_s:
+            continue
+        if speed < rest_rad_s:
+            rest_since = sim_s if rest_since is None else rest_since
+            rested = rested or sim_s - rest_since >= rest_s
+        else:
+            rest_since = None
+        if rested and speed > moving_rad_s:
+            return t, sim_s
+    return None
+
+
 def _first_whole_pick_end(events: list, working_sim_s: float) -> float:
     """Sim time at which the first object sealed at or after ``working_sim_s`` was let go in the
     target bin (events: (sim s, object, from, to)); infinity when none was."""
@@ -54,7 +75,10 @@ def _first_whole_pick_end(events: list, working_sim_s: float) -> float:
 
 def _start_cell(processes, tmp_path, seed: int) -> dict:
     parameters = {
-        "sim_bridge_node": {"seed": seed, "object_count": OBJECTS, "real_time_factor": 0.0},
+        # Real time, as a cell runs: as fast as it can, the simulator took a whole core of this
+        # 2-core machine, and a respawned node found its peers over DDS seconds later (the
+        # planner waited 4 s for perception's latched bin poses).
+        "sim_bridge_node": {"seed": seed, "object_count": OBJECTS, "real_time_factor": 1.0},
         "planner_node": {"library_grid_points": 1, "rrt_star_budget_s": 0.5,
                          "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True},
         "perception_node": {},
@@ -100,6 +124,13 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
                 places.update(values)
         probe.node.create_subscription(DiagnosticStatus, "sim/scene_summary", on_summary, 10)
         probe.node.create_subscription(DiagnosticStatus, WORKING_TOPIC[killed], working, 50)
+
+        def arm_speed(msg):  # (monotonic s, fastest joint [rad/s], sim s)
+            with lock:
+                got["arm"].append((time.monotonic(), max(map(abs, msg.velocity), default=0.0),
+                                   msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec))
+        got["arm"] = []
+        probe.node.create_subscription(JointState, "joint_states", arm_speed, 50)
 
         def step() -> None:
             failed = supervisor.check()
@@ -149,6 +180,15 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
                 # subscription can come after the respawned node's first answer.
                 since = [(t, sim_s) for t, sim_s in got["working"] if t >= respawned_s]
                 first_work_s, working_sim_s = since[0] if since else (None, None)
+                if killed == "task_node":
+                    # Its first phase is published once it has found the driver, perception
+                    # and the gripper, a few seconds after its start: this probe may not have
+                    # discovered the new publisher by then (DDS), and the phase is lost to it.
+                    # The arm moving again, after it rested since the respawn, is the
+                    # respawned task node at work too (nothing else commands it).
+                    moved = _moved_again(got["arm"], respawned_s)
+                    if moved is not None and (first_work_s is None or moved[0] < first_work_s):
+                        first_work_s, working_sim_s = moved
                 events = list(places.events)
             logs = {n: p.output() for n, p in nodes.items()}
         finally:
