@@ -73,7 +73,6 @@ class LiveViewNode(Node):
         cell = load_cell_description(self.declare_parameter("cell_description", "").value or None)
         self.arm = cell.arm
         self.kinematics = ArmKinematics(self.arm)
-        self.server = foxglove.start_server(name="pick_place_cell", host="127.0.0.1", port=port)
         self.scene_channel = SceneUpdateChannel("/scene")
         self.metrics_channel = foxglove.Channel(
             "/metrics", message_encoding="json", schema=foxglove.Schema(
@@ -105,6 +104,10 @@ class LiveViewNode(Node):
         self.create_subscription(JointTrajectory, "planner/trajectory", self._on_plan, reliable)
         self.create_subscription(DiagnosticStatus, "task/status", self._on_task_status, reliable)
         self.create_timer(1.0 / scene_rate_hz, self._publish_scene)
+        # Started once every channel exists: a client that connected while they were being
+        # made was refused the last ones ("attempted to subscribe to unknown channel": no
+        # target camera images in a whole run).
+        self.server = foxglove.start_server(name="pick_place_cell", host="127.0.0.1", port=port)
         self.get_logger().info(f"Foxglove WebSocket on ws://127.0.0.1:{port}")
 
     # --- images -----------------------------------------------------------------------------

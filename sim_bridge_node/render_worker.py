@@ -21,6 +21,7 @@ from sim_bridge_node.camera_model import depth_buffer_to_metres, projection_matr
 from sim_bridge_node.scene import SceneSpec
 from sim_bridge_node.world import SimWorld
 
+CLOSE_WAIT_S = 0.5
 NEAR_M = 0.05
 FAR_M = 5.0
 
@@ -147,11 +148,15 @@ class RenderWorker:
         return self._process.is_alive()
 
     def close(self) -> None:
+        """Ask the worker to stop; kill it if it has not within CLOSE_WAIT_S (it holds nothing
+        but its own DIRECT client and a pipe). A render takes tens of ms; a worker still
+        importing pybullet, or starved on a loaded machine, took seconds, and the 2 s wait
+        here put sim_bridge_node past the 5 s its Ctrl-C is allowed (start/stop cycle 26)."""
         try:
             self._connection.send(None)
         except (BrokenPipeError, OSError):
             pass
-        self._process.join(timeout=2.0)
+        self._process.join(timeout=CLOSE_WAIT_S)
         if self._process.is_alive():
             self._process.kill()
             self._process.join(timeout=2.0)
