@@ -156,3 +156,9 @@ def carry_speed(mass_kg: float, centre_in_tool_m: np.ndarray, holding_force_n: f
 def centre_in_tool(seen: SeenObject, tool_pose_world: np.ndarray) -> np.ndarray:
     """The seen object's centre (its centre of mass, for a uniform one) in tool axes [m]."""
     return (seen.pose_world[:3, 3] - tool_pose_world[:3, 3]) @ tool_pose_world[:3, :3]
+
+
+def top_z_m(seen: SeenObject) -> float:
+    """World z of the seen object's highest corner [m]."""
+    reach = 0.5 * np.abs(seen.pose_world[2, :3]) @ seen.size_m
+    return float(seen.pose_world[2, 3] + reach)

@@ -38,6 +38,7 @@ from task_node.grasp import (
     held_box_in_tool,
     keep_yaw,
     object_at,
+    top_z_m,
     toward_vertical,
     turned_about_z,
 )
@@ -132,10 +133,14 @@ class TaskSettings:
     # and peel moment the tool's acceleration adds about the lip). Before, only objects
     # heavier than 12 % of the holding force went at half speed: a shoe box, torn off at full
     # speed by the peel moment; a cereal box held by its end face (its centre 10 cm under the
-    # cup) went at full speed and was torn off too. The full-speed peak acceleration is the
-    # value at which a shoe box held at its face centre gets half speed, which held it in
-    # every bench run; the slowest share bounds what an off-centre pick costs.
+    # cup) went at full speed and was torn off too. The full-speed peak acceleration is fitted,
+    # not measured: the value at which a shoe box held at its face centre gets half speed,
+    # which held it in every bench run; the slowest share bounds what an off-centre pick costs.
     full_speed_acceleration_m_s2: float = 21.0
+    # A held object's bottom clears every other object seen in the source bin by this much
+    # where the lift ends (it is raised above the source bin where it must be) [m].
+    lift_clearance_m: float = 0.03
+    max_lift_raise_m: float = 0.12  # no higher than this above it (a misfit's top) [m]
     slowest_carry_speed: float = 0.3
     cup_radius_m: float = 0.015
     cup_shear_friction: float = 0.5
@@ -161,6 +166,7 @@ class PickRecord:
     placement: str = ""  # what the target camera saw after the release
     place_spot: str = ""  # where it was to go: slot, tool x y and the support there [m]
     carry_speed: float = 1.0  # share of the joint limits it was lifted, carried and lowered at
+    lift_raise_m: float = 0.0  # how much higher than above the source bin its lift ended [m]
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
 
@@ -415,8 +421,15 @@ class BinTransferProgram:
             speed = self._carry_speed(seen, pick["contact"]) if seen is not None else 1.0
             pace = f";speed={speed:.2f}" if speed < 1.0 else ""
             record.carry_speed = speed
-            # Ahead of time in both modes: these do not depend on what the cameras see.
-            lift_path = [pick["pre"], io.tool_pose(above_source)]
+            # Ahead of time in both modes: these do not depend on what the cameras see. A held
+            # object that would hang into another one's top over the source bin (a shoe box
+            # on its end, with a cereal box standing beside it: the transfer swept the cereal
+            # box out over the wall) is lifted higher, and its transfer planned from there.
+            lift_end = io.tool_pose(above_source)
+            raise_m = self._lift_raise_m(seen, detection, lift_end[2, 3] - box[2])
+            lift_end[2, 3] += raise_m
+            lift_path = [pick["pre"], lift_end]
+            record.lift_raise_m = raise_m
             lift_key = io.plan_cartesian(descend.final_q, lift_path,
                                          f"held={held};start=planned{pace}")
             self._check_placement(wait=False)  # the target's latest heights, if they are in
@@ -428,7 +441,8 @@ class BinTransferProgram:
                 "unknown" if spot.support_z_m is None else f"{spot.support_z_m:.3f}",
                 "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
                 else "unmeasured")
-            if settings.mode == "async":
+            transfer_key = None  # a raised lift's transfer starts where that lift ends
+            if settings.mode == "async" and not raise_m:
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace)
             self._enter(Phase.DESCEND, record)
@@ -445,6 +459,11 @@ class BinTransferProgram:
             if lift.failed:  # lift without the held body: the check is then the arm's only
                 lift = self._wait_plan(io.plan_cartesian(
                     io.current_q(), lift_path, f"start=planned{pace}"), record, "lift")
+            if lift.failed and raise_m:  # no higher: to above the source bin, as before
+                raise_m = record.lift_raise_m = 0.0
+                lift_path = [pick["pre"], io.tool_pose(above_source)]
+                lift = self._wait_plan(io.plan_cartesian(
+                    io.current_q(), lift_path, f"start=planned{pace}"), record, "lift")
             if not sealed:
                 self._enter(Phase.RETREAT, record)
                 io.set_suction(False)
@@ -459,15 +478,28 @@ class BinTransferProgram:
             self._enter(Phase.LIFT, record)
             if lift.failed:
                 raise TaskFailed(f"cannot lift out of the source bin: {lift.reason}")
+            if transfer_key is None and settings.mode == "async":  # planned while it lifts
+                transfer_key, place_keys, return_key = self._request_place(
+                    above_source, spot, named, held, box[2], pace,
+                    transfer_from=lift.final_q if raise_m else None)
             lifted = self._execute_replanning(
                 lift, lambda path=lift_path, pace=pace: io.plan_cartesian(
                     io.current_q(), path, f"start=planned{pace}"), "lift", record)
-            self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
-                       record)
+            if not raise_m:
+                self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
+                           record)
+            elif settings.mode == "async" and lifted is not lift:  # it ended elsewhere
+                transfer_key = self._request_transfer(lifted.final_q, spot, named, pace)
             if settings.mode != "async":
                 transfer_key, place_keys, return_key = self._request_place(
-                    above_source, spot, named, held, box[2], pace)
+                    above_source, spot, named, held, box[2], pace,
+                    transfer_from=lifted.final_q if raise_m else None)
             transfer = self._wait_plan(transfer_key, record, "transfer")
+            if transfer.failed and raise_m:  # down onto above the source bin, and from there
+                self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
+                           record)
+                transfer = self._wait_plan(self._request_transfer(above_source, spot, named,
+                                                                  pace), record, "transfer")
             if transfer.failed:
                 raise TaskFailed(f"no transfer motion: {transfer.reason}")
             self._enter(Phase.TRANSFER, record)
@@ -780,8 +812,9 @@ class BinTransferProgram:
         return PlaceChoice(slot, self.io.tool_pose(named[slot])[:2, 3].copy(), None)
 
     def _request_place(self, above_source, spot: PlaceChoice, named, held, height_m,
-                       pace: str = ""):
-        """Transfer to ``spot``'s slot, the lowerings there (to its position, the object's bottom
+                       pace: str = "", transfer_from=None):
+        """Transfer to ``spot``'s slot (from ``transfer_from``, where a raised lift ends, else
+        from above the source bin), the lowerings there (to its position, the object's bottom
         just above the pile; in case that is refused, just above the rim; and then straight
         down over the slot) and the return (planner keys)."""
         io, settings = self.io, self.settings
@@ -804,10 +837,24 @@ class BinTransferProgram:
             low[2, 3] = min(over_slot[2, 3], bottom_z + height_m)
             place_keys.append(io.plan_cartesian(named[spot.slot], [low],
                                                 f"held={held};start=planned{pace}"))
-        transfer_key = io.plan_joint(above_source, named[spot.slot],
-                                     f"held=envelope;start=planned{pace}")
+        transfer_key = self._request_transfer(
+            above_source if transfer_from is None else transfer_from, spot, named, pace)
         return_key = io.plan_joint(named[spot.slot], above_source, "start=planned")
         return transfer_key, place_keys, return_key
+
+    def _request_transfer(self, start_q, spot: PlaceChoice, named, pace: str = ""):
+        return self.io.plan_joint(start_q, named[spot.slot],
+                                  f"held=envelope;start=planned{pace}")
+
+    def _lift_raise_m(self, seen, detection, bottom_z_m: float) -> float:
+        """How much higher than above the source bin the lift must end for the held object,
+        its bottom then at ``bottom_z_m``, to clear every other object seen there by
+        lift_clearance_m (0: no higher; at most max_lift_raise_m)."""
+        if seen is None:
+            return 0.0
+        tops = [top_z_m(other) for other in detection.objects if other is not seen]
+        need = max(tops, default=-np.inf) + self.settings.lift_clearance_m - bottom_z_m
+        return float(min(need, self.settings.max_lift_raise_m)) if need > 0.0 else 0.0
 
     # --- choices ----------------------------------------------------------------------------
     def _choose(self, detection, attempts_by_object):

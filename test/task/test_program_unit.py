@@ -354,6 +354,41 @@ def test_a_held_object_is_lifted_carried_and_lowered_at_its_carry_speed():
     assert returning and not any("speed" in c[1] for c in returning)  # back empty: full speed
 
 
+def test_a_long_held_object_is_lifted_above_the_tallest_neighbour_and_carried_from_there():
+    from task_node.grasp import SeenObject, top_z_m
+    from task_node.placement import PlaceChoice
+
+    def box(z, size, up_axis=2):
+        pose = np.eye(4)
+        if up_axis == 0:  # standing on its end: its x axis vertical
+            pose[:3, :3] = [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]
+        pose[2, 3] = z
+        return SeenObject("box", pose, np.array(size), False)
+    cereal_on_end = box(0.11, [0.20, 0.14, 0.05], up_axis=0)
+    assert top_z_m(cereal_on_end) == pytest.approx(0.21)
+    shoe_on_end = box(0.135, [0.25, 0.15, 0.10], up_axis=0)
+    detection = type("D", (), {"objects": [shoe_on_end, cereal_on_end]})()
+    task = BinTransferProgram(HoldingIo(), TaskSettings(lift_clearance_m=0.03))
+    # Held, the shoe box's bottom 0.26 m under the cup at 0.45 m: 0.04 m under the cereal
+    # box's top plus the clearance, so the lift ends that much higher.
+    assert task._lift_raise_m(shoe_on_end, detection, 0.45 - 0.26) == pytest.approx(0.05)
+    assert task._lift_raise_m(shoe_on_end, detection, 0.45 - 0.10) == 0.0  # held flat
+    assert task._lift_raise_m(cereal_on_end, detection, 0.10) == pytest.approx(0.12)  # capped
+    assert task._lift_raise_m(None, detection, 0.0) == 0.0
+    # Its transfer is planned from where the raised lift ends, not from above the source bin.
+    io = task.io
+    named = {"above_source": np.zeros(7), "above_target": np.ones(7)}
+    spot = PlaceChoice("above_target", np.array([0.1, 0.0]), 0.05)
+    starts = []
+    io.plan_joint = lambda start, goal, options: starts.append(np.asarray(start)) or "joint"
+    raised_q = np.full(7, 0.3)
+    task._request_place(named["above_source"], spot, named, "box:0.1,0.1,0.1", 0.1,
+                        transfer_from=raised_q)
+    transfer_start, return_start = starts
+    assert np.array_equal(transfer_start, raised_q)
+    assert np.array_equal(return_start, named["above_target"])
+
+
 def test_each_stir_of_a_run_pushes_the_next_highest_object():
     from task_node.grasp import SeenObject
     from task_node.program import stir_target
