@@ -170,6 +170,9 @@ class PlannerNode(Node):
         except Exception as error:  # noqa: BLE001 - reported, and the node exits non-zero
             self.fatal_error = error
             self.get_logger().fatal(f"cannot prepare the motion library: {error}")
+            # The node must not outlive its planner: without this the process stayed up,
+            # answering nothing, and a demo waited on it until its test timed out.
+            self.context.try_shutdown()
             return
         while not self._stop.is_set():
             try:

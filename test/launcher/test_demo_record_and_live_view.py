@@ -8,6 +8,8 @@ channels and their messages (protobuf decoded through the advertised descriptors
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -48,15 +50,23 @@ def demo_run(tmp_path_factory, domain_id, robot_description_ok):
          "-p", "planner_node.library_grid_points:=1", "-p", "planner_node.rrt_star_budget_s:=0.5",
          "-p", f"planner_node.cache_dir:={out / 'cache'}"],
         cwd=REPO_ROOT, env=node_environment(domain_id), stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True)
+        stderr=subprocess.STDOUT, text=True, start_new_session=True)
     capture = FoxgloveCapture()
     client = threading.Thread(target=capture.run, args=(f"ws://127.0.0.1:{port}", 500.0))
     client.start()
     try:
         output, _ = demo.communicate(timeout=600)
     finally:
-        if demo.poll() is None:
-            demo.kill()
+        if demo.poll() is None:  # the demo and every process it started: Ctrl-C, then kill
+            os.killpg(demo.pid, signal.SIGINT)
+            try:
+                demo.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                pass
+            try:
+                os.killpg(demo.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
             demo.wait()
         client.join(timeout=30.0)
     assert demo.returncode == 0, output[-4000:]
