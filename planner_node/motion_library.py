@@ -3,8 +3,9 @@
 Named configurations: ``home`` (the description's), and for each bin ``above_<bin>`` (tool
 pointing down over the bin centre) plus ``above_<bin>_<k>`` spread over the bin, all at a height
 where the worst-case held envelope clears the rim. Motions between every source and target
-configuration are planned once with RRT* with that envelope attached (valid for any held
-object, and reversed for the empty return), simplified, time-parameterized, and stored in
+configuration are planned once with that envelope attached (valid for any held object, and
+reversed for the empty return): the straight joint segment where it is free (the optimum RRT*'s
+simplified paths reach), RRT* where it is not; simplified, time-parameterized, and stored in
 ``<cache_dir>/motion_library_<key>.npz``. The key hashes everything a plan depends on — the
 robot model, the limits, the bin poses, the table, the envelope, the configurations and the
 planner settings — so a restart or a repeated scene plans nothing.
@@ -24,7 +25,7 @@ from cell_core.errors import CellError
 from cell_core.poses import matrix_from_xyz_rpy
 from cell_core.robot_model import arm_with_tool_urdf
 from planner_node.inverse_kinematics import IkFailure, solve
-from planner_node.ompl_adapter import NoPathFound, plan_joint_path
+from planner_node.ompl_adapter import DIRECT, NoPathFound, PlanningStopped, plan_joint_path
 from planner_node.planning_scene import AttachedBody, PlanningScene
 from planner_node.time_parameterization import TimedTrajectory
 
@@ -63,6 +64,7 @@ class LibraryReport:
     motions: int
     time_s: float
     path: str
+    direct_motions: int = 0  # pairs whose straight joint segment was free (no RRT* run)
 
 
 def _down_pose(xyz, yaw_rad: float) -> np.ndarray:
@@ -228,7 +230,8 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
     """Load the library for this scene from the cache, or plan it and store it.
 
     ``should_stop()`` true (the node shutting down) abandons the build with
-    ``PlanningStopped`` at once (inside an RRT* run too); nothing half-built is stored.
+    ``PlanningStopped`` within one pair (checked between pairs and inside RRT* runs); nothing
+    half-built is stored.
 
     ``timed(waypoints, attached)`` is the planner's time parameterization with its final check
     (limits and collisions along the executed spline); it raises when a path cannot be made a
@@ -238,7 +241,7 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
     envelope = AttachedBody.envelope_of(scene.cell.objects.values())
     configurations = named_configurations(scene, settings, envelope)
     key = library_key(scene, settings, envelope, configurations, velocity_limits,
-                      acceleration_limits, planner_tag="ompl-rrt_star+toppra")
+                      acceleration_limits, planner_tag="ompl-direct|rrt_star+toppra")
     path = os.path.join(cache_dir, f"motion_library_{key}.npz") if cache_dir else ""
     if path and os.path.isfile(path):
         try:
@@ -250,23 +253,28 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
                                    time.perf_counter() - started, path)
             return MotionLibrary(stored_configurations, motions, report)
     motions: list[StoredMotion] = []
-    runs = 0
+    runs = direct = 0
     previous = scene.attached
     try:
         for start, goal, with_envelope in motion_pairs(configurations):
+            if should_stop is not None and should_stop():
+                raise PlanningStopped(f"library build stopped before {start} -> {goal}: "
+                                      "the node is shutting down")
             attached = envelope if with_envelope else None
             scene.attach(attached)
             joint_path = None
             for factor in (1, 2, 4):  # a hard pair gets more time rather than no motion
-                runs += 1
                 try:
                     joint_path = plan_joint_path(
                         configurations[start], configurations[goal], scene.lower_rad,
                         scene.upper_rad, scene.is_valid, "rrt_star",
                         factor * settings.rrt_star_budget_s, settings.resolution_rad,
-                        settings.simplify_budget_s, should_stop=should_stop)
+                        settings.simplify_budget_s, should_stop=should_stop,
+                        direct_first=factor == 1)
+                    runs += joint_path.algorithm != DIRECT
                     break
                 except NoPathFound as failure:
+                    runs += 1
                     log(f"{start} -> {goal}: {failure.reason}; trying again with more time")
             if joint_path is None:
                 raise LibraryError(f"RRT* found no motion {start} -> {goal} in "
@@ -277,13 +285,14 @@ def build_library(scene: PlanningScene, settings: LibrarySettings, cache_dir: st
                                         with_envelope))
             motions.append(StoredMotion(goal, start, backward, joint_path.length_rad,
                                         with_envelope))
-            log(f"planned {start} -> {goal}: {joint_path.length_rad:.2f} rad, "
-                f"{forward.duration_s:.2f} s")
+            direct += joint_path.algorithm == DIRECT
+            log(f"planned {start} -> {goal} ({joint_path.algorithm}): "
+                f"{joint_path.length_rad:.2f} rad, {forward.duration_s:.2f} s")
     finally:
         scene.attach(previous)
     if path:
         os.makedirs(cache_dir, exist_ok=True)
         _save(path, configurations, motions)
     report = LibraryReport(key, "planned", runs, len(motions), time.perf_counter() - started,
-                           path)
+                           path, direct_motions=direct)
     return MotionLibrary(configurations, motions, report)

@@ -202,9 +202,11 @@ class PlannerNode(Node):
         report = library.report
         self.get_logger().info(
             f"motion library {report.key} from {report.source}: {report.motions} motions, "
-            f"{report.rrt_star_runs} RRT* runs, {report.time_s:.1f} s")
+            f"{report.direct_motions} pairs straight in joint space, {report.rrt_star_runs} RRT* "
+            f"runs, {report.time_s:.1f} s")
         values = {"cache_key": report.key, "source": report.source,
                   "rrt_star_runs": report.rrt_star_runs, "motions": report.motions,
+                  "direct_motions": report.direct_motions,
                   "time_s": f"{report.time_s:.3f}", "path": report.path,
                   "joint_names": ",".join(self.arm.joint_names),
                   "bins_source": "perception" if bins else "description"}

@@ -2,8 +2,11 @@
 
 Joint-space planning between two configurations: RRT* (asymptotically optimal, path length
 objective) for the precomputed motions, RRTConnect for fast online queries; both followed by
-OMPL's own path simplifier (shortcutting and B-spline smoothing that keep validity). States come
-from ``space.allocState()``; the validity checker is a plain callable.
+OMPL's own path simplifier (shortcutting and B-spline smoothing that keep validity). Either may
+first check the straight joint-space segment with OMPL's motion validator: where it is free it is
+the optimum of the path-length objective, which RRT* only approaches (and its simplified paths
+between our bins were that segment). States come from ``space.allocState()``; the validity
+checker is a plain callable.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ ou.setLogLevel(ou.LogLevel.LOG_WARN)
 ou.RNG.setSeed(1)
 
 ALGORITHMS = ("rrt_star", "rrt_connect")
+DIRECT = "direct"  # JointPath.algorithm of a free straight segment
 
 
 class NoPathFound(CellError):
@@ -52,8 +56,11 @@ def path_length_rad(waypoints_rad: np.ndarray) -> float:
 def plan_joint_path(start_rad, goal_rad, lower_rad, upper_rad, is_valid, algorithm: str,
                     time_budget_s: float, resolution_rad: float = 0.01,
                     simplify_budget_s: float = 0.5, rrt_range_rad: float = 0.0,
-                    should_stop=None) -> JointPath:
+                    should_stop=None, direct_first: bool = False) -> JointPath:
     """A collision-free joint path from start to goal, or ``NoPathFound`` with the reason.
+
+    ``direct_first``: check the straight segment first (every ``resolution_rad``, as the
+    planner's edges are) and return it, with ``algorithm`` "direct", where it is free.
 
     ``resolution_rad`` is the largest joint-space step between checked states on an edge.
     RRT* uses the whole ``time_budget_s`` to improve the path; RRTConnect returns its first.
@@ -81,6 +88,12 @@ def plan_joint_path(start_rad, goal_rad, lower_rad, upper_rad, is_valid, algorit
         start[j] = float(start_rad[j])
         goal[j] = float(goal_rad[j])
     setup.setStartAndGoalStates(start, goal)
+    if direct_first:
+        information.setup()
+        if information.isValid(start) and information.checkMotion(start, goal):
+            waypoints = np.array([np.asarray(start_rad, float), np.asarray(goal_rad, float)])
+            return JointPath(waypoints, DIRECT, time.perf_counter() - started,
+                             path_length_rad(waypoints))
     if algorithm == "rrt_star":
         planner = og.RRTstar(information)
         setup.setOptimizationObjective(ob.PathLengthOptimizationObjective(information))

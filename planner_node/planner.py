@@ -227,7 +227,8 @@ class MotionPlanner:
             path = plan_joint_path(
                 start, goal, self.scene.lower_rad, self.scene.upper_rad,
                 lambda q: self.scene.is_valid(q) or self._near_start(q, start), "rrt_connect",
-                budget, self.settings.library.resolution_rad, simplify_budget_s=0.2)
+                budget, self.settings.library.resolution_rad, simplify_budget_s=0.2,
+                direct_first=True)
             trajectory = self._timed(path.waypoints_rad, attached, speed=request.speed)
         finally:
             self.scene.attach(previous)

@@ -36,7 +36,7 @@ def test_whole_graph_starts_and_stops_cleanly_many_times(ros_context, domain_id,
     overrides = {
         "sim_bridge_node": {"real_time_factor": 1.0},
         # Nominal bins: the planner starts its motion library build at once, so the stops
-        # land inside RRT* runs (a build stopped is not cached, so every cycle builds again).
+        # land inside it (a build stopped is not cached, so every cycle builds again).
         "planner_node": {"library_grid_points": 1, "rrt_star_budget_s": 0.5,
                          "cache_dir": str(tmp_path / "cache"), "bins_from_perception": False},
         "task_node": {"autostart": False},

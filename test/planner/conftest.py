@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import threading
+import time
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseArray
@@ -14,6 +17,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from cell_core.msg_to_numpy import stamp_key
+from cell_core.numpy_to_msg import joint_trajectory_msg, seconds_to_time
 from cell_launcher.processes import NodeProcesses
 
 REQUESTS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -67,6 +71,26 @@ class PlannerProbe:
                             "the planner's request subscriptions")
         return self.library
 
+    def wait_for_current_state(self, joint_names, timeout_s: float = 30.0) -> None:
+        """Until the planner answers a ``start=current`` request from its own /joint_states
+        (its library may be ready before its subscription has matched the driver's publisher):
+        small requests from the probe's latest state, until one is not refused for want of
+        joint states."""
+        deadline = time.monotonic() + timeout_s
+        for k in itertools.count(1):
+            q = np.asarray(self.probe.last_joint_state()[1], dtype=float)
+            msg = joint_trajectory_msg(joint_names, [0.0, 1.0], [q, q + 0.02],
+                                       [np.zeros(len(q)), np.zeros(len(q))])
+            msg.header.stamp = seconds_to_time(500.0 + k * 1e-3)  # below Requests' stamps
+            self.joint_pub.publish(msg)
+            status = self.answer(self.key(msg.header.stamp))["status"]
+            if "no /joint_states arrived" not in status.get("reason", ""):
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the planner had no /joint_states after {timeout_s} s: "
+                                   f"{status['reason']}")
+            time.sleep(0.2)
+
     def answer(self, key: str, timeout_s: float = 30.0) -> dict:
         def done():
             with self._lock:
@@ -79,7 +103,8 @@ class PlannerProbe:
 
 
 @contextlib.contextmanager
-def running_cell(ros_context, domain_id, tmp_path, cache_dir, sim=True, planner_params=None):
+def running_cell(ros_context, domain_id, tmp_path, cache_dir, joint_names, sim=True,
+                 planner_params=None):
     with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
         nodes = {}
         if sim:
@@ -96,6 +121,8 @@ def running_cell(ros_context, domain_id, tmp_path, cache_dir, sim=True, planner_
                     probe.wait_for_graph(timeout_s=60.0)
                     probe.wait_for_trajectory_path()
                 planner.wait_ready()
+                if sim:
+                    planner.wait_for_current_state(joint_names)
             except TimeoutError as error:
                 logs = "\n".join(f"--- {n}:\n{p.output()[-3000:]}" for n, p in nodes.items())
                 raise AssertionError(f"{error}\n{logs}") from error
@@ -107,8 +134,9 @@ def running_cell(ros_context, domain_id, tmp_path, cache_dir, sim=True, planner_
 
 
 @pytest.fixture
-def cell_factory(ros_context, domain_id, tmp_path, robot_description_ok):
+def cell_factory(ros_context, domain_id, tmp_path, robot_description_ok, cell):
     def start(cache_dir, **kwargs):
-        return running_cell(ros_context, domain_id, tmp_path, cache_dir, **kwargs)
+        return running_cell(ros_context, domain_id, tmp_path, cache_dir, cell.arm.joint_names,
+                            **kwargs)
     return start
 

@@ -192,7 +192,8 @@ def test_restart_takes_the_library_from_the_cache(cell_factory, cell, tmp_path):
     cache = tmp_path / "cache"
     with cell_factory(cache, sim=False) as (_, planner, _):
         first = dict(planner.library)
-    assert first["source"] == "planned" and int(first["rrt_star_runs"]) >= 3
+    assert first["source"] == "planned" and int(first["motions"]) == 6
+    assert int(first["direct_motions"]) + int(first["rrt_star_runs"]) >= 3
     with cell_factory(cache, sim=False) as (probe, planner, _):
         second = dict(planner.library)
         assert second["source"] == "cache" and second["rrt_star_runs"] == "0"

@@ -16,6 +16,7 @@ from cell_core.poses import matrix_from_xyz_rpy, transform_points
 from cell_core.robot_model import write_arm_with_tool_urdf
 from planner_node.inverse_kinematics import IkFailure, solve, solve_with_restarts
 from planner_node.motion_library import LibrarySettings
+from planner_node.ompl_adapter import DIRECT, PlanningStopped, plan_joint_path
 from planner_node.planner import (
     CartesianRequest,
     JointRequest,
@@ -322,7 +323,9 @@ def test_cache_key_follows_the_bin_poses(cell, tmp_path):
     report = first.prepare_library(str(tmp_path), log=lambda _: None).report
     again = first.prepare_library(str(tmp_path), log=lambda _: None).report
     first.close()
-    assert report.source == "planned" and report.rrt_star_runs >= 3
+    # Between the high named configurations every straight joint segment is free: no RRT* run.
+    assert report.source == "planned" and report.motions == 6
+    assert report.direct_motions == 3 and report.rrt_star_runs == 0
     assert again.source == "cache" and again.rrt_star_runs == 0 and again.key == report.key
     nominal = cell.bins["source"].nominal
     moved = BinPose((nominal.center_xy_m[0] + 0.02, nominal.center_xy_m[1]), nominal.yaw_rad,
@@ -332,6 +335,46 @@ def test_cache_key_follows_the_bin_poses(cell, tmp_path):
     other = second.prepare_library(str(tmp_path), log=lambda _: None).report
     second.close()
     assert other.key != report.key and other.source == "planned"
+
+
+def test_a_library_build_asked_to_stop_stops_between_pairs_and_stores_nothing(cell, tmp_path):
+    planned = []
+
+    def log(line):
+        planned.append(line)
+
+    planner = MotionPlanner(cell, PlannerSettings(library=SMALL_LIBRARY))
+    try:
+        with pytest.raises(PlanningStopped, match="stopped before"):
+            planner.prepare_library(str(tmp_path), log=log,
+                                    should_stop=lambda: len(planned) >= 1)
+    finally:
+        planner.close()
+    assert len(planned) == 1 and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("algorithm", ["rrt_star", "rrt_connect"])
+def test_a_free_straight_segment_is_returned_and_a_blocked_one_is_planned_around(algorithm):
+    """A wall across the middle of a 2-D square: with the segment free, ``direct_first`` gives
+    it; with the wall there (a gap at the top), the path goes through the gap, every state and
+    every 0.01 rad step on it valid."""
+    lower, upper = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    start, goal = np.array([-0.8, 0.0]), np.array([0.8, 0.0])
+
+    def walled(q):
+        return not (abs(q[0]) < 0.05 and q[1] < 0.6)
+
+    free = plan_joint_path(start, goal, lower, upper, lambda q: True, algorithm, 0.5,
+                           direct_first=True)
+    assert free.algorithm == DIRECT and len(free.waypoints_rad) == 2
+    assert free.length_rad == pytest.approx(1.6)
+    around = plan_joint_path(start, goal, lower, upper, walled, algorithm, 0.5,
+                             direct_first=True)
+    assert around.algorithm == algorithm
+    np.testing.assert_allclose(around.waypoints_rad[[0, -1]], [start, goal])
+    dense = densify(around.waypoints_rad, 0.01)
+    assert all(walled(q) for q in dense)
+    assert around.length_rad > 2 * np.hypot(0.75, 0.6)  # at least over the wall's top
 
 
 def test_request_options():
