@@ -5,3 +5,4 @@ task_node:
     mode: "async"                # async: sense and plan while the arm moves; sequential: baseline
     time_limit_s: 900.0          # scene time limit [s of sim time]
     autostart: true              # start a run at once; false: wait for the task/start service
+    approach_from_target: true   # next pick's approach straight from over the target slot

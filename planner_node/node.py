@@ -231,12 +231,16 @@ class PlannerNode(Node):
             if options.start == START_CURRENT:
                 self._check_current(names, start)
             if kind == "joint":
+                if options.via:
+                    raise RequestError(f"via={options.via!r} is for Cartesian requests (a "
+                                       "joint goal is already reached by a joint move)")
                 result = planner.plan_joint(JointRequest(
                     names, start, goal_or_poses, options.held, options.budget_s,
                     options.speed))
             else:
                 result = planner.plan_cartesian(CartesianRequest(
-                    names, start, goal_or_poses, options.held, options.speed))
+                    names, start, goal_or_poses, options.held, options.speed, options.via,
+                    options.budget_s))
         except (RequestError, PlanningFailed) as error:
             self._publish_failure(key, kind, getattr(error, "reason", str(error)),
                                   time.perf_counter() - received,

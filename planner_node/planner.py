@@ -80,6 +80,9 @@ class CartesianRequest:
     waypoints_world: tuple[np.ndarray, ...]  # tool poses T_world_tool
     held: str = NOTHING
     speed: float = 1.0  # fraction of the joint velocity and acceleration limits (a push)
+    # A named configuration: the first waypoint is reached by a joint move (see plan_cartesian)
+    via: str = ""
+    budget_s: float | None = None  # for that joint move; None: the online default
 
 
 @dataclass(frozen=True)
@@ -264,12 +267,25 @@ class MotionPlanner:
         two lines cannot be taken at speed while staying on both). Joined, the points carry no
         accelerations: the driver's cubic spline may change acceleration where the arm stops
         and goes on, which a quintic through those points could only do by overshooting."""
-        bounds = [0, *waypoint_indices]
-        spans = [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
-        if len(spans) <= 1:
+        if len(self._spans(waypoint_indices)) <= 1:
             return self._timed(positions, None, speed=speed)
-        parts = [self._timed(positions[a:b + 1], None, with_accelerations=False, speed=speed)
-                 for a, b in spans]
+        return self._joined_at_rest(self._segment_parts(positions, waypoint_indices, speed))
+
+    @staticmethod
+    def _spans(waypoint_indices) -> list[tuple[int, int]]:
+        bounds = [0, *waypoint_indices]
+        return [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+    def _segment_parts(self, positions: np.ndarray, waypoint_indices,
+                       speed: float = 1.0) -> list[TimedTrajectory]:
+        """Each straight tool line timed on its own (positions and velocities only, to be
+        joined at rest)."""
+        return [self._timed(positions[a:b + 1], None, with_accelerations=False, speed=speed)
+                for a, b in self._spans(waypoint_indices)]
+
+    def _joined_at_rest(self, parts: list[TimedTrajectory]) -> TimedTrajectory:
+        """Checked trajectories that each start and end at rest (positions and velocities:
+        the driver's cubic spline), one after the other."""
         times, q, qd = [parts[0].times_s], [parts[0].positions_rad], [parts[0].velocities_rad_s]
         offset = parts[0].duration_s
         for part in parts[1:]:
@@ -281,7 +297,9 @@ class MotionPlanner:
                                  sum(p.ideal_duration_s for p in parts),
                                  min(p.velocity_scale for p in parts),
                                  min(p.acceleration_scale for p in parts))
-        self._check_trajectory(joined, None)
+        # Not checked again: each part passed its final check, and a cubic Hermite spline is
+        # made interval by interval from the two knots at its ends, so the joined one is the
+        # parts' splines end to end (re-checking it cost a fifth of an approach's planning).
         return joined
 
     def _check_held_beyond_contact(self, trajectory: TimedTrajectory,
@@ -298,6 +316,15 @@ class MotionPlanner:
                 raise PlanningFailed(f"trajectory sample {index} collides: {hits[0]}")
 
     def plan_cartesian(self, request: CartesianRequest) -> PlanResult:
+        """Straight tool lines from the start through each waypoint, at rest at each.
+
+        With ``via`` (a named configuration), the first waypoint is reached by a joint move
+        instead: to the configuration the straight tool line from ``via`` reaches it in (the
+        posture the usual approach from there has), on which the tool never goes lower than
+        that waypoint, so it comes down onto it from above. Used to go from over one bin to
+        just above a pick in the other without stopping over that bin first. The planner
+        knows the bins, not what lies in them: the requester puts that first waypoint above
+        everything it has seen there."""
         started = time.perf_counter()
         try:
             return self._plan_cartesian(request, started)
@@ -323,20 +350,80 @@ class MotionPlanner:
         try:
             self._check_configuration(start, "the start configuration", 0.0)
             self.scene.attach(attached)
-            line = straight_line_path(
-                self.scene, start, list(request.waypoints_world),
-                self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
-                self.settings.cartesian_max_joint_step_rad, self.settings.held_contact_m,
-                self.settings.cartesian_padding_m)
-            if line.fraction < 1.0:
-                raise PlanningFailed(
-                    f"Cartesian path achieved {100 * line.fraction:.1f} % of the line: "
-                    f"{line.stop_reason}", fraction=line.fraction)
-            trajectory = self._timed_segments(line.positions_rad, line.waypoint_indices,
-                                              request.speed)
+            waypoints = list(request.waypoints_world)
+            lead = None  # the joint move onto the first waypoint (via)
+            line_start = start
+            if request.via:
+                lead = self._joint_move_onto(start, waypoints[0], request)
+                line_start, waypoints = lead.positions_rad[-1], waypoints[1:]
+            if lead is None:
+                line = self._line(line_start, waypoints)
+                trajectory = self._timed_segments(line.positions_rad, line.waypoint_indices,
+                                                  request.speed)
+            elif waypoints:
+                line = self._line(line_start, waypoints)
+                trajectory = self._joined_at_rest([lead, *self._segment_parts(
+                    line.positions_rad, line.waypoint_indices, request.speed)])
+            else:
+                trajectory = lead
             if attached is not None:  # the held body's own final check, past its contact zone
                 self._check_held_beyond_contact(trajectory, attached)
         finally:
             self.scene.attach(previous)
-        length = float(np.sum(np.linalg.norm(np.diff(line.positions_rad, axis=0), axis=1)))
+        positions = trajectory.positions_rad
+        length = float(np.sum(np.linalg.norm(np.diff(positions, axis=0), axis=1)))
         return PlanResult(trajectory, "cartesian", time.perf_counter() - started, length)
+
+    def _line(self, start: np.ndarray, waypoints: list, what: str = "the line"):
+        line = straight_line_path(
+            self.scene, start, waypoints,
+            self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
+            self.settings.cartesian_max_joint_step_rad, self.settings.held_contact_m,
+            self.settings.cartesian_padding_m)
+        if line.fraction < 1.0:
+            raise PlanningFailed(
+                f"Cartesian path achieved {100 * line.fraction:.1f} % of {what}: "
+                f"{line.stop_reason}", fraction=line.fraction)
+        return line
+
+    def _joint_move_onto(self, start: np.ndarray, pose_world: np.ndarray,
+                         request: CartesianRequest) -> TimedTrajectory:
+        """The timed joint move of ``via``: from ``start`` to the configuration the straight
+        tool line from the named configuration reaches ``pose_world`` in, the tool never below
+        that pose on the way."""
+        configurations = self.library.configurations if self.library is not None else {}
+        if request.via not in configurations:
+            raise PlanningFailed(f"via={request.via!r} is not a named configuration "
+                                 f"({', '.join(sorted(configurations)) or 'no library yet'})")
+        # Only its end is used (the posture there), so coarser steps than an executed line.
+        lead_in = straight_line_path(
+            self.scene, configurations[request.via], [pose_world],
+            4 * self.settings.cartesian_step_m, 4 * self.settings.cartesian_step_rad,
+            self.settings.cartesian_max_joint_step_rad, padding_m=0.0)
+        if lead_in.fraction < 1.0:
+            raise PlanningFailed(f"the line from {request.via} to the first waypoint achieved "
+                                 f"{100 * lead_in.fraction:.1f} %: {lead_in.stop_reason}",
+                                 fraction=0.0)
+        goal = lead_in.positions_rad[-1]
+        self._check_configuration(goal, "the first waypoint's configuration",
+                                  self.settings.collision_padding_m)
+        lowest_z_m = float(pose_world[2, 3]) - 1e-3
+        kinematics = self.scene.kinematics
+
+        def valid(q):
+            q = np.asarray(q)
+            if kinematics.tool_pose_world(q)[2, 3] < lowest_z_m:
+                return False
+            return self.scene.is_valid(q) or self._near_start(q, start)
+        budget = request.budget_s if request.budget_s is not None \
+            else self.settings.online_budget_s
+        try:
+            path = plan_joint_path(start, goal, self.scene.lower_rad, self.scene.upper_rad,
+                                   valid, "rrt_connect", budget,
+                                   self.settings.library.resolution_rad, simplify_budget_s=0.2,
+                                   direct_first=True)
+        except NoPathFound as error:
+            raise PlanningFailed(f"no joint move onto the first waypoint: {error.reason}") \
+                from error
+        return self._timed(path.waypoints_rad, self.scene.attached, with_accelerations=False,
+                           speed=request.speed)

@@ -28,28 +28,31 @@ class RequestOptions:
     start: str = START_CURRENT  # current: checked against /joint_states; planned: trusted
     budget_s: float | None = None  # online planning time budget; None: the node's default
     speed: float = 1.0  # fraction of the joint velocity and acceleration limits
+    # Cartesian only: reach the first waypoint by a joint move, in the posture the straight
+    # tool line from this named configuration reaches it in ("": a straight line from start).
+    via: str = ""
 
 
 def parse_options(text: str) -> RequestOptions:
-    """``"held=envelope;start=planned;budget_s=0.5;speed=0.2"`` to options; '' gives the
-    defaults."""
+    """``"held=envelope;start=planned;budget_s=0.5;speed=0.2;via=above_source"`` to options;
+    '' gives the defaults."""
     values: dict[str, str] = {}
     for item in filter(None, (part.strip() for part in text.split(";"))):
         key, separator, value = item.partition("=")
         if not separator or not key.strip() or not value.strip():
             raise RequestError(f"option {item!r} in {text!r} is not key=value")
         values[key.strip()] = value.strip()
-    unknown = set(values) - {"held", "start", "budget_s", "speed"}
+    unknown = set(values) - {"held", "start", "budget_s", "speed", "via"}
     if unknown:
         raise RequestError(f"unknown option(s) {sorted(unknown)} in {text!r}; known: held, "
-                           "start, budget_s, speed")
+                           "start, budget_s, speed, via")
     start = values.get("start", START_CURRENT)
     if start not in (START_CURRENT, START_PLANNED):
         raise RequestError(f"start={start!r} is not {START_CURRENT!r} or {START_PLANNED!r}")
     budget = _number(values, "budget_s", None, lambda v: 0.0 < v <= 60.0, "(0, 60]")
     speed = _number(values, "speed", 1.0, lambda v: 0.01 <= v <= 1.0, "[0.01, 1]")
     return RequestOptions(held=values.get("held", HELD_NONE), start=start, budget_s=budget,
-                          speed=speed)
+                          speed=speed, via=values.get("via", ""))
 
 
 def _number(values: dict, key: str, default, in_range, range_text: str):

@@ -84,8 +84,12 @@ PARAMETERS = (
                   "sequential (sense, plan, move)", choices=("async", "sequential")),
     ParameterSpec("time_limit_s", 900.0, "scene time limit [s of sim time]", 1.0, 1e6),
     ParameterSpec("autostart", True, "start a run at once; otherwise on task/start"),
+    ParameterSpec("approach_from_target", True, "the next pick's approach straight from over "
+                  "the target slot (a joint move to just above it) once its look is in; "
+                  "false: back over the source bin first, and down from there"),
 )
-RUNTIME_PARAMETERS = ("mode", "time_limit_s")  # may change between runs (ros2 param set)
+# may change between runs (ros2 param set)
+RUNTIME_PARAMETERS = ("mode", "time_limit_s", "approach_from_target")
 
 
 @dataclass
@@ -146,6 +150,7 @@ class TaskNode(Node):
         target = self.cell.bins["target"]
         self.settings = TaskSettings(
             mode=values["mode"], time_limit_s=values["time_limit_s"],
+            approach_from_target=values["approach_from_target"],
             target_rim_z_m=target.floor_thickness_m + target.nominal.inner_size_m[2],
             target_inner_size_m=tuple(float(n - d) for n, d in zip(
                 target.nominal.inner_size_m[:2], target.randomize_inner_size_m[:2],
@@ -643,8 +648,11 @@ class TaskNode(Node):
         for attempt in range(3):
             if kind == "joint":
                 key = self.plan_joint(self.current_q(), goal, options)
-            else:  # the straight line to the last waypoint, else through all of them
-                key = self.plan_cartesian(self.current_q(), goal[-1:] if attempt == 0 else goal,
+            else:  # the straight line to the last waypoint, else through all of them; an
+                # approach (via) comes down through all of them: by a joint move straight to the
+                # last, it would meet the object at speed, not from just above it
+                last_only = attempt == 0 and "via=" not in options
+                key = self.plan_cartesian(self.current_q(), goal[-1:] if last_only else goal,
                                           options)
             rest = self.wait_plan(key, self.settings.plan_timeout_s)
             if not rest.failed:

@@ -151,6 +151,13 @@ class TaskSettings:
     # in one, holding an object, no higher than place_clearance_m above its rim, lets go there.
     bin_insides: tuple[tuple[str, float, float, float, float, float, float], ...] = ()
     target_view_clear_fraction: float = 0.7  # of the return, before the target view is clear
+    # The next pick's approach straight from over the target slot, where the arm has let go:
+    # a joint move to just above the pick (the tool never lower than that point on the way),
+    # planned once the source camera's look is in; otherwise back over the source bin, and
+    # down from there. It saves the stop over the source bin and most of the way down.
+    approach_from_target: bool = True
+    # That point clears the top of every object seen in the source bin by this much [m].
+    approach_clearance_m: float = 0.05
 
 
 @dataclass
@@ -167,6 +174,7 @@ class PickRecord:
     place_spot: str = ""  # where it was to go: slot, tool x y and the support there [m]
     carry_speed: float = 1.0  # share of the joint limits it was lifted, carried and lowered at
     lift_raise_m: float = 0.0  # how much higher than above the source bin its lift ended [m]
+    descend_from: str = ""  # named configuration its descend started at
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
 
@@ -321,6 +329,7 @@ class BinTransferProgram:
         attempts_by_object: dict[str, int] = {}
         index = 0
         planned_descend = None  # (plan key, pick, object, detection) planned ahead in async
+        approach_from = ""  # the target slot a planned approach starts at (then not a key)
         # A detection to choose from again: no descend could be planned to its best pick and
         # the arm has not moved since, so what it saw still holds.
         still_valid = None
@@ -386,7 +395,13 @@ class BinTransferProgram:
                 planned_descend = None
                 self._enter(Phase.PLAN_DESCEND, record)
             record.object_name = seen.name if seen else "unknown"
-            descend = self._wait_plan(descend_key, record, "descend")
+            # A key, or the plan itself: an approach from over the target slot, taken only
+            # once it was planned (the arm stands there, not over the source bin)
+            if isinstance(descend_key, str):
+                descend = self._wait_plan(descend_key, record, "descend")
+                record.descend_from = "above_source"
+            else:
+                descend, record.descend_from = descend_key, approach_from
             for turn_deg in (retry_turns_deg(descend.reason) if descend.failed else ()):
                 pick = self._pick_poses(pick["pose"], turn_deg)
                 descend = self._wait_plan(self._request_descend(above_source, pick), record,
@@ -442,9 +457,6 @@ class BinTransferProgram:
                 "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
                 else "unmeasured")
             transfer_key = None  # a raised lift's transfer starts where that lift ends
-            if settings.mode == "async" and not raise_m:
-                transfer_key, place_keys, return_key = self._request_place(
-                    above_source, spot, named, held, box[2], pace)
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
             at_contact = self._execute_into_contact(descend, "descend", record)
@@ -453,6 +465,12 @@ class BinTransferProgram:
                 # planned while the seal forms.
                 lift_key = io.plan_cartesian(at_contact, lift_path,
                                              f"held={held};start=planned{pace}")
+            if settings.mode == "async" and not raise_m:
+                # Asked for after that lift, not during the descend: the planner answers in
+                # order, and a lift queued behind the lowerings kept the arm waiting after the
+                # seal (0.19 s a pick); lift and transfer leave them 2 s.
+                transfer_key, place_keys, return_key = self._request_place(
+                    above_source, spot, named, held, box[2], pace)
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
             lift = self._wait_plan(lift_key, record, "lift")
@@ -509,10 +527,15 @@ class BinTransferProgram:
                 detection_key = self._pending_detection
             else:
                 self._execute(transfer, "transfer", record)
+            # The next pick's approach from over this slot: async, asked for as soon as the
+            # look is in (checked at each step from here on, without waiting)
+            ahead = None
+            look = (named[slot], detection_key, attempts_by_object, record)
             for place_key in place_keys:  # just above the pile, else just above the rim
                 place = self._wait_plan(place_key, record, "place")
                 if not place.failed:
                     break
+            ahead = self._look_ahead_async(ahead, *look)
             raise_key = None
             if not place.failed:  # lowered: a short drop stays in the bin
                 raise_key = io.plan_cartesian(place.final_q, [io.tool_pose(named[slot])],
@@ -524,6 +547,7 @@ class BinTransferProgram:
                 at_place = self._execute_into_contact(place, "place", record)
                 if float(np.max(np.abs(at_place - place.final_q))) > CONTACT_REPLAN_RAD:
                     raise_key = None
+            ahead = self._look_ahead_async(ahead, *look)
             self._enter(Phase.RELEASE, record)
             still_held = io.vacuum()
             io.set_suction(False)
@@ -543,6 +567,7 @@ class BinTransferProgram:
             else:
                 record.result = "dropped"
                 self.failed_attempts += 1
+            ahead = self._look_ahead_async(ahead, *look)
             if not place.failed:
                 self._enter(Phase.RAISE, record)
                 over_slot = io.tool_pose(named[slot])
@@ -551,17 +576,39 @@ class BinTransferProgram:
                     lambda over=over_slot: io.plan_cartesian(
                         io.current_q(), [over], "start=planned"), "raise", record)
                 self._onto(named[slot], raised, "start=planned", "raise", record)
+            if settings.approach_from_target and ahead is None:
+                # async: the look may have come in during the raise; sequential: look now,
+                # the arm out of the source camera's view, and wait for it
+                key = detection_key if settings.mode == "async" else self._sense(io.now_s())
+                ahead = self._look_ahead(named[slot], key, attempts_by_object, record,
+                                         wait=settings.mode != "async")
+            if isinstance(ahead, tuple):
+                approach = self._wait_plan(ahead[0], record, "approach")
+                if not approach.failed:  # straight to the next pick: no return
+                    if record.result == "transferred":  # out of its view as on a return
+                        self._look_at_target(record, spot, place_radius_m,
+                                             first_rest_s(approach))
+                    planned_descend, approach_from = (approach, *ahead[1:]), slot
+                    self._close(record)
+                    continue
             back = self._wait_plan(return_key, record, "return")
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")
             self._enter(Phase.RETURN, record)
             if record.result == "transferred":  # the target camera looks once the arm is away
-                self._check_placement()
-                self._placement_pending = (record, self._sense(
-                    io.now_s() + settings.target_view_clear_fraction * back.duration_s,
-                    "target"))
-                self._placed_at = (spot.xy_world, place_radius_m)
-            if settings.mode == "async":
+                self._look_at_target(record, spot, place_radius_m, back.duration_s)
+            if isinstance(ahead, tuple):  # its approach could not be planned: the usual way
+                _, pick, seen, detection = ahead
+                if settings.mode == "async":  # its descend planned while the arm returns
+                    planned_descend = (self._request_descend(above_source, pick), pick, seen,
+                                       detection)
+                else:  # sense, plan, move: planned once there, from the same look
+                    still_valid = detection
+                self._execute(back, "return", record)
+            elif ahead is not None:  # the look found nothing to pick: look again, from there
+                self._execute(back, "return", record)
+                detection_key = self._sense(io.now_s())
+            elif settings.mode == "async":
                 planned_descend = self._return_and_plan_next(back, record, detection_key,
                                                              attempts_by_object, above_source)
                 if planned_descend == "empty" or planned_descend == "nothing":
@@ -766,6 +813,54 @@ class BinTransferProgram:
         self.motion_intervals.append((started, self.io.now_s(), label))
         record.ideal_s += plan.ideal_duration_s
 
+    def _look_at_target(self, record, spot, place_radius_m: float, leave_s: float) -> None:
+        """The target camera checks the placement once the arm, on a move of ``leave_s``, is
+        out of its view."""
+        io = self.io
+        self._check_placement()
+        self._placement_pending = (record, self._sense(
+            io.now_s() + self.settings.target_view_clear_fraction * leave_s, "target"))
+        self._placed_at = (spot.xy_world, place_radius_m)
+
+    def _look_ahead_async(self, ahead, *look):
+        """``ahead`` once there is one; else, in async mode with approaches from the target,
+        ``_look_ahead(*look)`` without waiting."""
+        if ahead is not None or not self.settings.approach_from_target or \
+                self.settings.mode != "async":
+            return ahead
+        return self._look_ahead(*look)
+
+    def _look_ahead(self, slot_q, detection_key, attempts_by_object, record, wait=False):
+        """The next pick's approach from over the target slot ``slot_q``, asked of the planner
+        once the source camera's look ``detection_key`` is in (without ``wait``: None while it
+        is not). Returns (approach key, pick, object, detection), or "nothing" when the look
+        gives no pick (empty, an error, or nothing pickable: the usual way then looks again
+        from over the source bin, where its stop and stir rules apply)."""
+        if not wait and not self.io.detection_ready(detection_key):
+            return None
+        detection = self._wait_detection(detection_key, record)
+        choice = self._choose(detection, attempts_by_object) if detection.result == "ok" \
+            else None
+        if choice is None:
+            return "nothing"
+        pick, seen = choice
+        key = self.io.plan_cartesian(slot_q, self._approach_waypoints(pick, seen, detection),
+                                     "start=planned;via=above_source")
+        return key, pick, seen, detection
+
+    def _approach_waypoints(self, pick, seen, detection) -> list:
+        """Where the approach from over the target comes down to: just above the pick (its
+        pre pose), or, where another seen object's top is within approach_clearance_m of that
+        height, above that first and then straight down to it. The planner keeps the tool no
+        lower than the first point on the joint move there, and knows nothing of the objects."""
+        tops = [top_z_m(other) for other in detection.objects if other is not seen]
+        clear_z_m = max(tops, default=-np.inf) + self.settings.approach_clearance_m
+        if clear_z_m <= pick["pre"][2, 3]:
+            return [pick["pre"], pick["contact"]]
+        high = pick["pre"].copy()
+        high[2, 3] = clear_z_m
+        return [high, pick["pre"], pick["contact"]]
+
     def _return_and_plan_next(self, back, record, detection_key, attempts_by_object,
                               above_source):
         """Start the return; meanwhile take the detection and plan the next descend."""
@@ -878,6 +973,16 @@ class BinTransferProgram:
     def _request_descend(self, above_source, pick):
         return self.io.plan_cartesian(above_source, [pick["pre"], pick["contact"]],
                                       "start=planned")
+
+
+def first_rest_s(plan) -> float:
+    """When ``plan``'s trajectory first comes to rest before its end (an approach's joint move
+    over to the other bin), else its duration."""
+    points = plan.msg.points
+    for point in points[1:-1]:
+        if not any(abs(v) > 1e-9 for v in point.velocities):
+            return float(point.time_from_start.sec + 1e-9 * point.time_from_start.nanosec)
+    return plan.duration_s
 
 
 def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:

@@ -425,3 +425,66 @@ def test_a_lift_that_ends_in_another_posture_is_followed_by_a_joint_move_onto_ab
     lift.final_q = above_source + 0.0005
     task._onto(above_source, lift, "start=planned", "lift", record)
     assert io.executed == ["lift:ok", "onto:ok"]
+
+
+def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
+    """From over the target slot: nothing asked while the look is not in (async, the arm then
+    returns as before); once it is, the approach to its best pick via above_source, coming
+    down to just above the pick, or first above a taller neighbour's top and straight down
+    from there; a look with nothing to pick gives "nothing" (looked at again from over the
+    source bin, where the stop and stir rules apply)."""
+    from task_node.grasp import SeenObject
+
+    def seen(name, z_top):
+        pose = np.eye(4)
+        pose[:2, 3], pose[2, 3] = (0.5, 0.0), z_top - 0.05
+        return SeenObject(name, pose, np.array([0.2, 0.1, 0.1]), False)
+
+    class LookIo(HoldingIo):
+        def __init__(self):
+            super().__init__()
+            self.ready, self.asked = False, []
+
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+        def detection_ready(self, key):
+            return self.ready
+
+        def wait_detection(self, key, timeout_s):
+            return detection
+
+        def plan_cartesian(self, start, poses, options):
+            self.asked.append((np.asarray(start), [np.asarray(p) for p in poses], options))
+            return "approach"
+
+    low, tall = seen("tea_box", 0.10), seen("cereal_box", 0.30)
+    pick_pose = np.eye(4)
+    pick_pose[:3, :3] = np.diag([1.0, -1.0, -1.0])  # the cup's z down, onto the face
+    pick_pose[:3, 3] = (0.5, 0.0, 0.10)
+    detection = type("D", (), {"result": "ok", "picks": [pick_pose], "objects": [low],
+                               "requested_s": 0.0, "answered_s": 0.0, "image_stamp_s": 0.0})()
+    io = LookIo()
+    task = BinTransferProgram(io, TaskSettings(approach_m=0.08, approach_clearance_m=0.05))
+    slot_q = np.full(7, 0.4)
+    assert task._look_ahead(slot_q, "look", {}, PickRecordStub()) is None
+    assert io.asked == []
+    io.ready = True
+    key, pick, object_seen, _ = task._look_ahead(slot_q, "look", {}, PickRecordStub())
+    assert key == "approach" and object_seen is low
+    start, poses, options = io.asked[-1]
+    assert np.array_equal(start, slot_q) and "via=above_source" in options
+    assert [p[2, 3] for p in poses] == pytest.approx([0.18, 0.096])  # pre, then contact
+    # A cereal box standing 30 cm high beside it: first 5 cm above its top, then down.
+    detection.objects = [low, tall]
+    task._look_ahead(slot_q, "look", {}, PickRecordStub())
+    _, poses, _ = io.asked[-1]
+    assert [p[2, 3] for p in poses] == pytest.approx([0.35, 0.18, 0.096])
+    np.testing.assert_allclose(poses[0][:2, 3], poses[1][:2, 3])  # straight down onto pre
+    detection.picks = []
+    assert task._look_ahead(slot_q, "look", {}, PickRecordStub()) == "nothing"
+
+
+class PickRecordStub:
+    def __init__(self):
+        self.waits = []
