@@ -395,10 +395,12 @@ class MotionPlanner:
         if request.via not in configurations:
             raise PlanningFailed(f"via={request.via!r} is not a named configuration "
                                  f"({', '.join(sorted(configurations)) or 'no library yet'})")
-        # Only its end is used (the posture there), so coarser steps than an executed line.
+        # Only its end is used, but at the steps of an executed line: the redundant arm's
+        # posture there depends on them. At these it is the usual descend's at that point
+        # exactly; at 4 times the step it was 0.0004 rad off.
         lead_in = straight_line_path(
             self.scene, configurations[request.via], [pose_world],
-            4 * self.settings.cartesian_step_m, 4 * self.settings.cartesian_step_rad,
+            self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
             self.settings.cartesian_max_joint_step_rad, padding_m=0.0)
         if lead_in.fraction < 1.0:
             raise PlanningFailed(f"the line from {request.via} to the first waypoint achieved "

@@ -66,6 +66,7 @@ REST_VELOCITY_RAD_S = 0.02  # below the driver's 0.05 rad/s start tolerance
 SUCTION_DEADLINE_S = 15.0  # sim time for the gripper service to answer, all calls together
 SETTLED_RAD = 0.006  # within the driver's 0.01 rad start tolerance, with room
 SETTLE_WAIT_S = 0.5
+SHORTEST_MOVE_S = 0.1  # no move is taken as arrived sooner after it was sent (sim time)
 PEER_RETURN_TIMEOUT_S = 90.0  # wall: longest wait for a node that left the graph to return
 PEER_CHECK_S = 0.1  # how often (wall) a wait looks whether its answering node is still there
 REQUEST_RESENDS = 2  # a request unanswered by its deadline is sent again at most this often
@@ -90,6 +91,19 @@ PARAMETERS = (
 )
 # may change between runs (ros2 param set)
 RUNTIME_PARAMETERS = ("mode", "time_limit_s", "approach_from_target")
+
+
+def rest_of_approach(waypoints_world: list, options: str, tool_z_m: float):
+    """What is left of an approach (a ``via`` request: a joint move onto its first waypoint,
+    the tool never lower than it, then straight lines down through the rest) stopped with the
+    tool at ``tool_z_m``: on the way down, straight on through the waypoints still below it,
+    without ``via``; still over on the joint move, all of it again. Never a joint move to the
+    last waypoint: it would meet the object at speed, not from just above it."""
+    below = [p for p in waypoints_world if p[2, 3] < tool_z_m - 0.005]
+    if below and len(below) < len(waypoints_world):
+        plain = ";".join(o for o in options.split(";") if not o.strip().startswith("via="))
+        return below, plain
+    return list(waypoints_world), options
 
 
 @dataclass
@@ -554,8 +568,9 @@ class TaskNode(Node):
         plan.presses_at_start = self._halts
         first = np.array(plan.msg.points[0].positions)
 
-        def settled():
-            return float(np.max(np.abs(self._joint[1] - first))) < SETTLED_RAD
+        def settled():  # on its first point and at rest there: the driver checks both
+            return float(np.max(np.abs(self._joint[1] - first))) < SETTLED_RAD and \
+                float(np.max(np.abs(self._joint[2]))) < REST_VELOCITY_RAD_S
         try:
             self._wait(settled, SETTLE_WAIT_S, "the arm to settle on the next start")
         except TaskFailed:  # the driver decides: it rejects a start beyond its tolerance
@@ -579,7 +594,11 @@ class TaskNode(Node):
         contact ends where the object stops it: then it has arrived once it has come to rest
         after its duration. A move an e-stop stopped is, after the release, planned again from
         where the arm stands to the same goal and run (the driver never resumes the old one)."""
-        end_s = plan.sent_s + plan.duration_s
+        # Not before the driver can have run it: a move shorter than the arrival tolerance (a
+        # joint move onto a named configuration after a lift) was taken as arrived before the
+        # driver had begun it, the next trajectory was sent while it ran, and the driver
+        # refused that one's start (0.07 rad/s on joint 3).
+        end_s = plan.sent_s + max(plan.duration_s, SHORTEST_MOVE_S)
 
         def interrupted():
             return self._halts != plan.presses_at_start
@@ -648,11 +667,12 @@ class TaskNode(Node):
         for attempt in range(3):
             if kind == "joint":
                 key = self.plan_joint(self.current_q(), goal, options)
-            else:  # the straight line to the last waypoint, else through all of them; an
-                # approach (via) comes down through all of them: by a joint move straight to the
-                # last, it would meet the object at speed, not from just above it
-                last_only = attempt == 0 and "via=" not in options
-                key = self.plan_cartesian(self.current_q(), goal[-1:] if last_only else goal,
+            elif "via=" in options:  # an approach from over the other bin
+                waypoints, rest_options = rest_of_approach(
+                    goal, options, float(self.tool_pose(self.current_q())[2, 3]))
+                key = self.plan_cartesian(self.current_q(), waypoints, rest_options)
+            else:  # the straight line to the last waypoint, else through all of them
+                key = self.plan_cartesian(self.current_q(), goal[-1:] if attempt == 0 else goal,
                                           options)
             rest = self.wait_plan(key, self.settings.plan_timeout_s)
             if not rest.failed:

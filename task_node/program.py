@@ -23,6 +23,7 @@ the same. Every pick records when the arm moved and when it waited, and for what
 from __future__ import annotations
 
 import enum
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -241,12 +242,24 @@ class BinTransferProgram:
         record.ideal_s += plan.ideal_duration_s
         return final
 
-    def _execute_into_contact(self, plan, label: str, record: PickRecord) -> np.ndarray:
+    def _execute_into_contact(self, plan, label: str, record: PickRecord,
+                              meanwhile=None) -> np.ndarray:
         """A move that may end on something (the cup on an object, a held object on a pile):
         where the arm comes to rest is its end. Pressed on something that gives way, it may not
-        come to rest by the deadline; then where it is, once settled, is the contact."""
+        come to rest by the deadline; then where it is, once settled, is the contact.
+        ``meanwhile()`` runs once the move is under way."""
         try:
-            return self._execute(plan, label, record, contact=True)
+            if meanwhile is None:
+                return self._execute(plan, label, record, contact=True)
+            started = self.io.now_s()
+            try:
+                self.io.start(plan)
+                meanwhile()
+                final = self.io.wait_arrival(plan, contact=True)
+            finally:
+                self.motion_intervals.append((started, self.io.now_s(), label))
+            record.ideal_s += plan.ideal_duration_s
+            return final
         except ExecutionFailed:
             self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
             return self.io.current_q()
@@ -447,19 +460,23 @@ class BinTransferProgram:
             record.lift_raise_m = raise_m
             lift_key = io.plan_cartesian(descend.final_q, lift_path,
                                          f"held={held};start=planned{pace}")
-            self._check_placement(wait=False)  # the target's latest heights, if they are in
             place_radius_m = 0.5 * float(np.hypot(footprint[0], footprint[1]))
-            spot = self._place_spot(named, box, footprint)
-            slot = spot.slot
-            record.place_spot = "{} {:+.3f} {:+.3f} turn {:+.0f} deg support {}; held {}".format(
-                slot, *spot.xy_world, math.degrees(spot.turn_rad),
-                "unknown" if spot.support_z_m is None else f"{spot.support_z_m:.3f}",
-                "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
-                else "unmeasured")
+            chosen: list[PlaceChoice] = []
             transfer_key = None  # a raised lift's transfer starts where that lift ends
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
-            at_contact = self._execute_into_contact(descend, "descend", record)
+            # Where it goes: async, chosen while the arm descends (before it, the choice kept
+            # the arm waiting up to 0.2 s), from the target's latest look if it is in by then;
+            # sequential, before the descend, as all its planning is.
+            choose = functools.partial(self._choose_spot, record, named, box, footprint, seen,
+                                       chosen)
+            if settings.mode != "async":
+                choose()
+            at_contact = self._execute_into_contact(
+                descend, "descend", record,
+                meanwhile=choose if settings.mode == "async" else None)
+            spot = chosen[0]
+            slot = spot.slot
             if float(np.max(np.abs(at_contact - descend.final_q))) > CONTACT_REPLAN_RAD:
                 # The object stopped the cup short of the planned contact: lift from there,
                 # planned while the seal forms.
@@ -884,6 +901,18 @@ class BinTransferProgram:
         return ahead
 
     # --- placing ----------------------------------------------------------------------------
+    def _choose_spot(self, record, named, box, footprint, seen, chosen: list) -> None:
+        """Where the object held in ``box`` goes (``_place_spot``, from the target's latest
+        look if it is in), appended to ``chosen`` and written in the record."""
+        self._check_placement(wait=False)
+        spot = self._place_spot(named, box, footprint)
+        chosen.append(spot)
+        record.place_spot = "{} {:+.3f} {:+.3f} turn {:+.0f} deg support {}; held {}".format(
+            spot.slot, *spot.xy_world, math.degrees(spot.turn_rad),
+            "unknown" if spot.support_z_m is None else f"{spot.support_z_m:.3f}",
+            "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
+            else "unmeasured")
+
     def _place_spot(self, named, box, footprint=None) -> PlaceChoice:
         """Where the object held in ``box`` (extents in tool axes; ``footprint`` its outline:
         length, width, yaw from the tool's x; None: the box's) goes: task_node.placement's

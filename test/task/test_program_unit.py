@@ -488,3 +488,23 @@ def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
 class PickRecordStub:
     def __init__(self):
         self.waits = []
+
+
+def test_an_approach_stopped_by_the_estop_goes_on_straight_down_or_again_from_the_top():
+    from task_node.node import rest_of_approach
+
+    def at(z):
+        pose = np.eye(4)
+        pose[2, 3] = z
+        return pose
+    high, pre, contact = at(0.35), at(0.18), at(0.096)
+    options = "start=planned;via=above_source"
+    # Stopped on the joint move (the tool never below its end): all of it again, via.
+    waypoints, again = rest_of_approach([high, pre, contact], options, 0.40)
+    assert [p[2, 3] for p in waypoints] == [0.35, 0.18, 0.096] and again == options
+    # On the way down between the first two: straight on, no joint move.
+    waypoints, again = rest_of_approach([high, pre, contact], options, 0.25)
+    assert [p[2, 3] for p in waypoints] == [0.18, 0.096] and again == "start=planned"
+    # At rest on the first point (the end of the joint move): straight down from there.
+    waypoints, again = rest_of_approach([pre, contact], options, 0.18)
+    assert [p[2, 3] for p in waypoints] == [0.096] and "via" not in again
