@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from planner_node.inverse_kinematics import IkFailure, IkSettings, solve
-from planner_node.planning_scene import PlanningScene
+from planner_node.planning_scene import PlanningScene, sliding_on
 
 # Tight tolerances: the timing spline runs through these points, so IK noise becomes curvature.
 IK_STEP_SETTINGS = IkSettings(position_tolerance_m=1e-5, orientation_tolerance_rad=1e-4,
@@ -55,11 +55,14 @@ def straight_line_path(scene: PlanningScene, start_rad: np.ndarray, waypoints_wo
     """Joint path along straight tool lines from FK(start) through each waypoint.
 
     A held object rests on something when it is picked: within ``held_contact_m`` of the start
-    its contacts are allowed (MoveIt's touch links for an attached object), beyond it they are
-    collisions like any other. ``padding_m`` is the clearance kept (default: the scene's)."""
+    its contacts are allowed (MoveIt's touch links for an attached object). Beyond it, it may
+    slide along what it touched at the start no deeper than there (``sliding_on``: a box
+    leaning on a wall, lifted along it); any other contact is a collision. ``padding_m`` is
+    the clearance kept (default: the scene's)."""
     kinematics = scene.kinematics
     q = np.asarray(start_rad, dtype=float)
     pose = kinematics.tool_pose_world(q)
+    touches = scene.held_resting_on(q, padding_m) if scene.attached is not None else {}
     positions = [q]
     segment_starts = [pose] + list(waypoints_world[:-1])
     lengths = [float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
@@ -81,7 +84,8 @@ def straight_line_path(scene: PlanningScene, start_rad: np.ndarray, waypoints_wo
                 jump = float(np.max(np.abs(q_next - q)))
                 moved_m = float(np.linalg.norm(step_pose[:3, 3] - pose[:3, 3]))
                 collisions = [c for c in scene.collisions(q_next, padding_m)
-                              if moved_m > held_contact_m or not c.body_a.startswith("held")]
+                              if not c.body_a.startswith("held") or (
+                                  moved_m > held_contact_m and not sliding_on(c, touches))]
                 if jump > max_joint_step_rad:
                     reason = (f"waypoint {index}: a {np.degrees(jump):.1f} deg joint jump "
                               f"between IK steps (limit {np.degrees(max_joint_step_rad):.1f}"

@@ -27,7 +27,7 @@ from cell_core.errors import CellError
 from planner_node.cartesian import straight_line_path
 from planner_node.motion_library import LibrarySettings, MotionLibrary, build_library
 from planner_node.ompl_adapter import NoPathFound, plan_joint_path
-from planner_node.planning_scene import AttachedBody, PlanningScene
+from planner_node.planning_scene import AttachedBody, PlanningScene, sliding_on
 from planner_node.time_parameterization import (
     TimedTrajectory,
     TimingFailed,
@@ -307,11 +307,13 @@ class MotionPlanner:
         scene = self.scene
         start_m = scene.kinematics.tool_pose_world(trajectory.positions_rad[0])[:3, 3]
         scene.attach(attached)
+        touches = scene.held_resting_on(trajectory.positions_rad[0], 0.0)
         for index, q in enumerate(trajectory.dense_positions(self.settings.check_step_rad)):
             moved_m = np.linalg.norm(scene.kinematics.tool_pose_world(q)[:3, 3] - start_m)
             if moved_m <= self.settings.held_contact_m:
                 continue
-            hits = [c for c in scene.collisions(q, 0.0) if c.body_a.startswith("held")]
+            hits = [c for c in scene.collisions(q, 0.0)
+                    if c.body_a.startswith("held") and not sliding_on(c, touches)]
             if hits:
                 raise PlanningFailed(f"trajectory sample {index} collides: {hits[0]}")
 

@@ -32,6 +32,12 @@ BASE_LINK = -1
 NEVER_SAMPLES = 3000  # random configurations for the "never in collision" test
 NEVER_MARGIN_M = 0.03  # a pair this close in any sample stays checked
 SELF_PADDING_M = 0.0005  # clearance kept between the arm's own links [m]
+# A held body may stay this much deeper in what it touched at the start (a box perceived a few
+# mm into the wall it leans on, lifted along it) [m]
+TOUCH_TOLERANCE_M = 0.001
+# ... if it was no deeper than this there: deeper, the held body's shape is wrong (a catalogue
+# cylinder reaching through the floor), not the object's pose a few mm off [m]
+TOUCH_MAX_DEPTH_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,15 @@ class Collision:
 
     def __str__(self) -> str:
         return f"{self.body_a} - {self.body_b} ({1000 * self.distance_m:.1f} mm)"
+
+
+def sliding_on(collision: Collision, touches: dict[str, float],
+               tolerance_m: float = TOUCH_TOLERANCE_M) -> bool:
+    """A held body's contact with an obstacle it touched at the start (``touches``, from
+    ``held_resting_on``) no deeper than there: it slides along what it rested on, a wall it leaned
+    on, as MoveIt's touch links allow. Deeper than at the start is a collision."""
+    return collision.body_a.startswith("held") and collision.body_b in touches and \
+        collision.distance_m >= touches[collision.body_b] - tolerance_m
 
 
 class PlanningScene:
@@ -218,6 +233,21 @@ class PlanningScene:
                 if first_only:
                     return found
         return found
+
+    def held_touches(self, positions_rad, padding_m: float | None = None) -> dict[str, float]:
+        """The obstacles the held body is within the padding of at ``positions_rad``, each with
+        the distance of its deepest point (negative: penetration)."""
+        touches: dict[str, float] = {}
+        for c in self.collisions(positions_rad, padding_m):
+            if c.body_a.startswith("held"):
+                touches[c.body_b] = min(touches.get(c.body_b, np.inf), c.distance_m)
+        return touches
+
+    def held_resting_on(self, positions_rad, padding_m: float | None = None) -> dict[str, float]:
+        """``held_touches`` that are shallow enough to be what the object rests or leans on
+        (no deeper than TOUCH_MAX_DEPTH_M)."""
+        return {name: depth for name, depth in self.held_touches(positions_rad, padding_m).items()
+                if depth >= -TOUCH_MAX_DEPTH_M}
 
     def is_valid(self, positions_rad, padding_m: float | None = None) -> bool:
         q = np.asarray(positions_rad, dtype=float)

@@ -244,6 +244,40 @@ def test_via_reaches_the_first_waypoint_by_a_joint_move_from_above_and_then_goes
         planner.plan_cartesian(CartesianRequest(names, above_target, (pre,), via="nowhere"))
 
 
+def test_a_held_box_leaning_on_a_wall_is_lifted_along_it_but_not_into_it(planner, cell):
+    """Perceived 3 mm into the source bin's wall it leans on (a pose a few mm off): lifted
+    straight up it slides along the wall, no deeper, and the lift is planned; lifted on a line
+    that leans into the wall, it goes deeper, and that is a collision past the first 2 cm."""
+    names = cell.arm.joint_names
+    kinematics = planner.scene.kinematics
+    above = planner.library.configurations["above_source"]
+    source = planner.scene.bin_poses["source"]
+    rotation = source.matrix[:3, :3]
+    wall_x = 0.5 * source.inner_size_m[0]
+    length, hang = 0.10, 0.06
+    start = kinematics.tool_pose_world(above)
+    start[:3, 3] = source.matrix[:3, 3] + rotation @ np.array(
+        [wall_x - 0.5 * length + 0.003, 0.0, 0.0])
+    start[2, 3] = cell.bins["source"].floor_thickness_m + hang + 0.02
+    start[:3, :3] = rotation @ np.diag([1.0, -1.0, -1.0])  # tool x along the bin's length
+    down = planner.plan_cartesian(CartesianRequest(names, above, (start,)))
+    end = down.trajectory.positions_rad[-1]
+    held = f"box:{length},0.06,{hang},0"
+    planner.scene.attach(planner._attached(held))
+    try:
+        assert "source_bin" in planner.scene.held_resting_on(end)  # it leans on the wall
+    finally:
+        planner.scene.attach(None)
+    up = start.copy()
+    up[2, 3] += 0.2
+    lift = planner.plan_cartesian(CartesianRequest(names, end, (up,), held=held))
+    assert lift.trajectory.duration_s > 0
+    into = up.copy()
+    into[:3, 3] += rotation @ np.array([0.03, 0.0, 0.0])  # 3 cm toward the wall at the top
+    with pytest.raises(PlanningFailed, match="held held box - source_bin"):
+        planner.plan_cartesian(CartesianRequest(names, end, (into,), held=held))
+
+
 def test_held_box_of_a_known_grasp_lifts_where_the_envelope_cannot(planner, cell):
     """A flat cereal box on the floor, lifted by its top: the grasp-agnostic cylinder of the
     catalogue object would reach 20 cm below the cup, into the floor; the box it really is
