@@ -203,6 +203,7 @@ class BinTransferProgram:
         self._target_occupied_px: int | None = None
         self._target_heights = None  # HeightGrid of the target bin, from its last look
         self._placed_at = None  # (xy, radius) of the last placement
+        self._target_look_due = None  # (record, spot, radius): a look not asked for yet
 
     # --- small helpers -----------------------------------------------------------------------
     def _enter(self, phase: Phase, record: PickRecord | None = None) -> None:
@@ -214,6 +215,9 @@ class BinTransferProgram:
             record.phases.append((phase.value, now, None))
         self.phase = phase
         self.io.report_phase(phase.value, self)
+        if self._target_look_due is not None and phase in (Phase.LIFT, Phase.RETREAT):
+            due, self._target_look_due = self._target_look_due, None
+            self._look_at_target(*due, leave_s=0.0)
 
     def _close(self, record: PickRecord) -> None:
         now = self.io.now_s()
@@ -602,9 +606,13 @@ class BinTransferProgram:
             if isinstance(ahead, tuple):
                 approach = self._wait_plan(ahead[0], record, "approach")
                 if not approach.failed:  # straight to the next pick: no return
-                    if record.result == "transferred":  # out of its view as on a return
-                        self._look_at_target(record, spot, place_radius_m,
-                                             first_rest_s(approach))
+                    if record.result == "transferred":
+                        # Looked at once the arm is busy in the source bin (at the next lift or
+                        # retreat): asked for during the approach, the look was processed while
+                        # the lift was planned at contact, on the same two cores, and the arm
+                        # waited for the lift; the next placement is chosen before either look
+                        # is in, so it learns nothing later.
+                        self._target_look_due = (record, spot, place_radius_m)
                     planned_descend, approach_from = (approach, *ahead[1:]), slot
                     self._close(record)
                     continue
@@ -635,6 +643,9 @@ class BinTransferProgram:
                 self._execute(back, "return", record)
                 detection_key = self._sense(io.now_s())
             self._close(record)
+        if self._target_look_due is not None:  # the last placement, not looked at yet
+            due, self._target_look_due = self._target_look_due, None
+            self._look_at_target(*due, leave_s=0.0)
         self._check_placement()
         self._enter(Phase.DONE)
         return self.stop_reason
@@ -1002,16 +1013,6 @@ class BinTransferProgram:
     def _request_descend(self, above_source, pick):
         return self.io.plan_cartesian(above_source, [pick["pre"], pick["contact"]],
                                       "start=planned")
-
-
-def first_rest_s(plan) -> float:
-    """When ``plan``'s trajectory first comes to rest before its end (an approach's joint move
-    over to the other bin), else its duration."""
-    points = plan.msg.points
-    for point in points[1:-1]:
-        if not any(abs(v) > 1e-9 for v in point.velocities):
-            return float(point.time_from_start.sec + 1e-9 * point.time_from_start.nanosec)
-    return plan.duration_s
 
 
 def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:
