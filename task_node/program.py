@@ -479,6 +479,8 @@ class BinTransferProgram:
             at_contact = self._execute_into_contact(
                 descend, "descend", record,
                 meanwhile=choose if settings.mode == "async" else None)
+            if not chosen:  # the move failed before it was under way
+                choose()
             spot = chosen[0]
             slot = spot.slot
             if float(np.max(np.abs(at_contact - descend.final_q))) > CONTACT_REPLAN_RAD:

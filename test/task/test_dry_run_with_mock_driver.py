@@ -88,7 +88,11 @@ def test_pick_cycles_run_motion_only_on_the_mock_driver(ros_context, domain_id, 
     phases = {name for name, *_ in done[0]["phases"]}
     assert {"descend", "grasp", "lift", "transfer", "place"} <= phases, phases
     labels = {label for *_, label in report["motion"]}
-    assert {"to source", "descend", "lift", "transfer", "place", "return"} <= labels, labels
+    assert {"to source", "descend", "lift", "transfer", "place", "raise"} <= labels, labels
+    # After each release, back over the source bin, or straight to the next pick from over
+    # the target slot (an approach: its descend starts there).
+    approached = [p for p in done[1:] if p["descend_from"].startswith("above_target")]
+    assert "return" in labels or approached, [(p["descend_from"], p["result"]) for p in done]
     # Every motion the task sent was a valid trajectory for the driver, and it ran them all.
     assert controller["rejected"] == "0", controller
     assert int(controller["accepted"]) == len(report["motion"]), (controller, report["motion"])
