@@ -25,7 +25,7 @@ PRESSES = 20
 HOLD_S = 0.5  # sim time the e-stop stays pressed
 STANDSTILL_S = 0.5
 MOVING_RAD_S = 0.2
-# The simulator's joint speed read at standstill: about 3e-5 rad/s, and up to 3.2e-3 rad/s in
+# The simulator's joint speed read at standstill: about 3e-5 rad/s, and up to 5.1e-3 rad/s in
 # these runs with the arm stopped low in the source bin, where the cup may rest on an object
 # that pushes back (once 0.0075 rad off its setpoint): the hold is a servo, not a brake.
 STILL_RAD_S = 1e-2
