@@ -234,20 +234,15 @@ class PlanningScene:
                     return found
         return found
 
-    def held_touches(self, positions_rad, padding_m: float | None = None) -> dict[str, float]:
+    def held_resting_on(self, positions_rad, padding_m: float | None = None) -> dict[str, float]:
         """The obstacles the held body is within the padding of at ``positions_rad``, each with
-        the distance of its deepest point (negative: penetration)."""
+        the distance of its deepest point (negative: penetration), where that is shallow enough
+        to be what the object rests or leans on (no deeper than TOUCH_MAX_DEPTH_M)."""
         touches: dict[str, float] = {}
         for c in self.collisions(positions_rad, padding_m):
             if c.body_a.startswith("held"):
                 touches[c.body_b] = min(touches.get(c.body_b, np.inf), c.distance_m)
-        return touches
-
-    def held_resting_on(self, positions_rad, padding_m: float | None = None) -> dict[str, float]:
-        """``held_touches`` that are shallow enough to be what the object rests or leans on
-        (no deeper than TOUCH_MAX_DEPTH_M)."""
-        return {name: depth for name, depth in self.held_touches(positions_rad, padding_m).items()
-                if depth >= -TOUCH_MAX_DEPTH_M}
+        return {name: depth for name, depth in touches.items() if depth >= -TOUCH_MAX_DEPTH_M}
 
     def is_valid(self, positions_rad, padding_m: float | None = None) -> bool:
         q = np.asarray(positions_rad, dtype=float)
