@@ -4,8 +4,10 @@ It holds the arm with its tool (the simulator's URDF), the table, both bins (fro
 description or from the bin poses perception measured) and, optionally, a body attached to the
 tool: the held object, or the worst-case envelope of the catalogue. A configuration is valid
 when it is inside the joint limits and no checked pair of bodies is closer than ``padding_m``
-(``SELF_PADDING_M`` between the arm's own links: at joint 6's limit links 5 and 7 come within
-~1 mm without touching, as on the real arm, where the joint limit is what keeps them apart).
+(``SELF_PADDING_M`` between the arm's own links). Link 5 collides as convex pieces of its
+mesh, not the mesh's one hull, which filled the hollow at joint 6 and made links 5 and 7 overlap
+for |q6| > ~111 deg; with the pieces they stay 14 mm apart at joint 6's limit, as on the real
+arm, where the joint limit is what keeps them apart (``models/kuka_iiwa14``).
 
 Self-collision pairs follow MoveIt's allowed-collision-matrix practice (its setup assistant's
 reasons): links adjacent in the kinematic tree, links touching at the home configuration

@@ -223,9 +223,10 @@
       <material name="Blue"/>
     </visual>
     <collision>
+      <!-- convex pieces, not the mesh's one hull: see make_collision_meshes.py -->
       <origin rpy="0 0 0" xyz="0 0 0"/>
       <geometry>
-        <mesh filename="meshes/link_5.stl"/>
+        <mesh filename="meshes/link_5_collision.obj"/>
       </geometry>
     </collision>
   </link>

@@ -130,10 +130,17 @@ def test_collision_checker_finds_a_known_collision_and_passes_a_free_pose(scene,
     hits = scene.collisions(q)
     assert any(c.body_b == "source_bin" for c in hits), hits
     assert not scene.is_valid(q)
-    # Folded onto itself: the tool against the base.
+    # Folded onto itself: the cup against link 1, clear of the table.
     folded = home.copy()
-    folded[1], folded[3], folded[5] = 1.2, -2.0, -2.0
+    folded[1], folded[3], folded[5] = 1.0, -2.09, 1.8
+    assert [(c.body_a, c.body_b) for c in scene.collisions(folded)] == [
+        ("lbr_iiwa_link_1", "iiwa_suction_cup")]
     assert not scene.is_valid(folded)
+    # Joint 6 near its limit: links 5 and 7 apart (with link 5's mesh as one convex hull they
+    # overlapped here, and the planner refused reachable descends).
+    wrist = home.copy()
+    wrist[5] = np.radians(118)
+    assert scene.is_valid(wrist), scene.collisions(wrist)
 
 
 def test_timed_trajectory_respects_every_limit(cell):

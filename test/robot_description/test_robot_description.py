@@ -4,6 +4,7 @@ the model loads, and its joints and limits are the ones the cell description pro
 from __future__ import annotations
 
 import math
+import pathlib
 
 import numpy as np
 import pybullet
@@ -57,5 +58,50 @@ def test_arm_with_tool_loads_in_pybullet_with_the_tool_frame_at_the_lip(cell):
         assert np.all(np.array(arm.home_positions_rad) > lower)
         assert np.all(np.array(arm.home_positions_rad) < upper)
         assert not math.isnan(distance)
+    finally:
+        client.disconnect()
+
+
+def _obj_vertices(path) -> np.ndarray:
+    with open(path) as obj:
+        return np.array([[float(v) for v in line.split()[1:4]] for line in obj
+                         if line.startswith("v ")])
+
+
+def test_link_5_collides_as_convex_pieces_that_cover_its_mesh_and_clear_link_7(cell):
+    """PyBullet collides a mesh as its one convex hull, and link 5's hull fills the hollow where
+    joint 6 sits: with it, links 5 and 7 overlapped for |q6| > ~111 deg. The URDF gives link 5
+    a convex decomposition instead; it must still enclose the whole mesh (a piece that left
+    part of the link out would let the planner drive that part into a bin), and links 5 and 7
+    must stay apart over joint 6's whole range, as on the real arm."""
+    arm = cell.arm
+    meshes = pathlib.Path(arm.urdf_path).parent / "meshes"
+    client = BulletClient(pybullet.DIRECT)
+    try:
+        pieces = client.createMultiBody(0, client.createCollisionShape(
+            pybullet.GEOM_MESH, fileName=str(meshes / "link_5_collision.obj")), -1, (0, 0, 0))
+        probe = client.createMultiBody(0, client.createCollisionShape(
+            pybullet.GEOM_SPHERE, radius=1e-4), -1, (0, 0, 0))
+        outside_m = []
+        for vertex in _obj_vertices(meshes / "link_5.obj"):
+            client.resetBasePositionAndOrientation(probe, vertex.tolist(), (0, 0, 0, 1))
+            points = client.getClosestPoints(probe, pieces, 0.01)
+            outside_m.append(min(p[8] for p in points) + 1e-4 if points else 0.01)
+        assert max(outside_m) < 0.0005, f"a vertex of link 5 lies {max(outside_m):.4f} m out"
+
+        body = client.loadURDF(write_arm_with_tool_urdf(arm), useFixedBase=True)
+        links = {client.getJointInfo(body, j)[12].decode(): j
+                 for j in range(client.getNumJoints(body))}
+        joints = [links[name.replace("joint", "link")] for name in arm.joint_names]
+        lower, upper = np.array(joint_position_limits(arm))[5]
+        clearance_m = []
+        for q6 in np.linspace(lower, upper, 25):
+            for q7 in (-1.5, 0.0, 1.5):
+                for joint, q in zip(joints, [*arm.home_positions_rad[:5], q6, q7], strict=True):
+                    client.resetJointState(body, joint, q)
+                points = client.getClosestPoints(body, body, 0.05, links["lbr_iiwa_link_5"],
+                                                 links["lbr_iiwa_link_7"])
+                clearance_m.append(min(p[8] for p in points) if points else 0.05)
+        assert min(clearance_m) > 0.005, f"links 5 and 7 come to {min(clearance_m):.4f} m"
     finally:
         client.disconnect()
