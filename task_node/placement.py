@@ -14,7 +14,10 @@ wall (bottom-left fill, as packing heuristics do: objects set down in the middle
 corner first cut the floor into pieces too small for the large ones that come later), then the
 nearest its slot. Inside the walls, an object that lands tilted or slides stays in the bin; on
 the lowest support the pile fills from the floor up instead of growing a heap that spills.
-Before all of these: an object set on the pile (not the floor) that will stand above the rim
+Before all of these: a spot where the object would not rest level (it would be carried by
+a few cells on one side, a can under the corner of a shoe box) is taken only where no other is
+left (``_tilts``): a shoe box set on a can lay askew, and the jar set on it next rolled off the
+pile. Then: an object set on the pile (not the floor) that will stand above the rim
 goes no nearer a wall than ``high_wall_margin_m`` where any spot allows it (a can and a jar let
 go on a pile above the rim against the -x wall, where the fill starts, rolled off over it). On
 the floor the walls hold it: a tall box stood upright goes against them, not into the middle,
@@ -33,6 +36,9 @@ LATTICE_M = 0.01  # spacing of the positions tried [m]
 SUPPORT_ROUND_M = 0.01  # supports this close count as equally low [m]
 FILL_ROUND_M = 0.02  # footprint edges this close count as equally far along the fill [m]
 ON_PILE_M = 0.02  # a support this far above the lowest cell is on the pile, not the floor [m]
+TILT_TOLERANCE_M = 0.015  # cells this close to the highest under a footprint carry it [m]
+MIN_CARRIED_SHARE = 0.3  # ... and an object carried by fewer of its cells than this tilts
+ASTRIDE = 0.9  # a cell whose centre is within this share of its half width of an axis is on both
 
 
 @dataclass(frozen=True)
@@ -100,6 +106,8 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
         highest = np.where(under, cell_tops[None, :], -np.inf).max(axis=1)
         mean = (np.where(under, cell_tops[None, :], 0.0).sum(axis=1)
                 / np.maximum(under.sum(axis=1), 1))
+        tilts = _tilts(under, cell_tops, highest, offsets @ axis_x, offsets @ axis_y,
+                       heights.cell_m / 2)
         # Bottom-left fill: from the -x wall, then the -y wall, so the floor left free stays
         # in one piece for the large objects that come later.
         # A turn of the cup (it costs time) only for a lower or flatter support.
@@ -107,7 +115,8 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
                              inner_size_m[1] / 2 - (np.abs(spots[:, 1]) + reach_y))
         spills = (highest > floor_z + ON_PILE_M) & (highest + height_m > unseen_z_m) & (
             to_wall < high_wall_margin_m - 1e-9)
-        keys = np.stack([spills.astype(float), np.round(highest / SUPPORT_ROUND_M),
+        keys = np.stack([tilts.astype(float), spills.astype(float),
+                         np.round(highest / SUPPORT_ROUND_M),
                          np.round((highest - mean) / SUPPORT_ROUND_M),
                          np.full(len(spots), round(abs(turn), 3)),
                          np.round((spots[:, 0] - reach_x + half_l) / FILL_ROUND_M),
@@ -120,6 +129,23 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
             best = PlaceChoice(name, centre + to_bin.T @ spots[i], float(highest[i]), turn,
                                to_bin.T @ axis_x)
     return best
+
+
+def _tilts(under, cell_tops, highest, along_x, along_y, half_cell_m: float) -> np.ndarray:
+    """Per spot: the footprint would not rest level on what carries it. The cells under it
+    within TILT_TOLERANCE_M of the highest carry it; it tilts unless they are at least
+    MIN_CARRIED_SHARE of its cells and found on every side of its centre (in each quadrant of
+    its own axes; a cell astride an axis counts on both sides, ``ASTRIDE``): over a can under
+    one corner, a shoe box rests on the can and the pile beside it, askew, and what is set on
+    it next rolls off."""
+    carried = under & (cell_tops[None, :] >= highest[:, None] - TILT_TOLERANCE_M)
+    share = carried.sum(axis=1) / np.maximum(under.sum(axis=1), 1)
+    sides = True
+    for sign_x in (1.0, -1.0):
+        for sign_y in (1.0, -1.0):
+            sides = sides & np.any(carried & (sign_x * along_x > -ASTRIDE * half_cell_m)
+                                   & (sign_y * along_y > -ASTRIDE * half_cell_m), axis=1)
+    return ~sides | (share < MIN_CARRIED_SHARE)
 
 
 def footprint_axis_world(tool_world: np.ndarray, yaw_in_tool_rad: float) -> np.ndarray:

@@ -76,6 +76,28 @@ def test_the_lowest_support_wins_then_the_flattest():
     assert in_bin(choice, heights)[1] < 0, "on the lower half of the +x end, not astride"
 
 
+def test_a_spot_where_the_object_would_rest_askew_on_a_can_is_not_taken_while_a_level_one_is():
+    top = np.full((10, 8), FLOOR_M)
+    top[1:3, 3:5] = 0.13  # a can standing in the -x half: no shoe box fits beside it there
+    top[5:10, :] = 0.15  # a level box top over the whole +x half
+    heights = grid(top, centre=(0.0, 0.0))
+    slots = {"above_target": tool_over(0.0, 0.0)}
+    choice = choose(heights, (0.16, 0.12), slots)
+    assert choice.support_z_m == pytest.approx(0.15), "set level on the box, not askew on the can"
+    assert in_bin(choice, heights)[0] > 0.0
+    # With a slope there instead, every spot tilts: the object still gets the lowest.
+    top[5:10, :] = np.linspace(0.19, 0.27, 5)[:, None]
+    choice = choose(grid(top, centre=(0.0, 0.0)), (0.16, 0.12), slots)
+    assert choice is not None and choice.support_z_m == pytest.approx(0.13)
+    # On a level floor, and on a box larger than the footprint, nothing tilts.
+    top = np.full((10, 8), FLOOR_M)
+    top[4:8, 2:6] = 0.06  # a 16 x 16 cm box top, the only free space left on it
+    top[:4, :] = top[8:, :] = 0.2
+    top[4:8, :2] = top[4:8, 6:] = 0.2
+    choice = choose(grid(top, centre=(0.0, 0.0)), (0.08, 0.08), slots)
+    assert choice.support_z_m == pytest.approx(0.06)
+
+
 def test_the_footprint_turns_with_the_tool():
     top = np.full((10, 8), 0.12)
     top[:, 3:5] = FLOOR_M  # a free trench 8 cm wide along the bin's x
