@@ -123,6 +123,13 @@ class Plan:
     options: str = ""
     presses_at_start: int = 0  # e-stop presses counted when it was sent
 
+    @property
+    def path_q(self) -> np.ndarray | None:
+        """(N, dof) the trajectory's points [rad]; None for a failed plan."""
+        if self.msg is None:
+            return None
+        return np.array([point.positions for point in self.msg.points], dtype=float)
+
 
 @dataclass
 class Detection:

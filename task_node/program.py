@@ -46,6 +46,7 @@ from task_node.grasp import (
 from task_node.placement import LetGo, PlaceChoice, choose_place, footprint_axis_world
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
+PASSES_WITHIN_M = 0.002  # a planned path passes a pose this near it [m]
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.tool_link_names)
@@ -462,8 +463,17 @@ class BinTransferProgram:
             lift_end[2, 3] += raise_m
             lift_path = [pick["pre"], lift_end]
             record.lift_raise_m = raise_m
-            lift_key = io.plan_cartesian(descend.final_q, lift_path,
-                                         f"held={held};start=planned{pace}")
+            # Planned ahead from where the descend ends and from where it meets the face: the
+            # cup mostly stops on the face, short of the planned press, and from there the
+            # first lift was too far off to run (half the lifts were planned at contact, and
+            # the arm waited for them after the seal).
+            lift_options = f"held={held};start=planned{pace}"
+            lift_keys = [(descend.final_q, io.plan_cartesian(descend.final_q, lift_path,
+                                                             lift_options))]
+            face_q = self._configuration_at(descend, pick["face"])
+            if face_q is not None and float(np.max(np.abs(face_q - descend.final_q))) > \
+                    CONTACT_REPLAN_RAD:
+                lift_keys.append((face_q, io.plan_cartesian(face_q, lift_path, lift_options)))
             place_radius_m = 0.5 * float(np.hypot(footprint[0], footprint[1]))
             chosen: list[PlaceChoice] = []
             transfer_key = None  # a raised lift's transfer starts where that lift ends
@@ -483,11 +493,11 @@ class BinTransferProgram:
                 choose()
             spot = chosen[0]
             slot = spot.slot
-            if float(np.max(np.abs(at_contact - descend.final_q))) > CONTACT_REPLAN_RAD:
-                # The object stopped the cup short of the planned contact: lift from there,
-                # planned while the seal forms.
-                lift_key = io.plan_cartesian(at_contact, lift_path,
-                                             f"held={held};start=planned{pace}")
+            lift_from, lift_key = min(
+                lift_keys, key=lambda item: float(np.max(np.abs(at_contact - item[0]))))
+            if float(np.max(np.abs(at_contact - lift_from))) > CONTACT_REPLAN_RAD:
+                # The cup stopped elsewhere: lift from there, planned while the seal forms.
+                lift_key = io.plan_cartesian(at_contact, lift_path, lift_options)
             if settings.mode == "async" and not raise_m:
                 # Asked for after that lift, not during the descend: the planner answers in
                 # order, and a lift queued behind the lowerings kept the arm waiting after the
@@ -1009,8 +1019,29 @@ class BinTransferProgram:
         upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg)
         contact = turned_about_z(keep_yaw(upright, current), np.radians(turn_deg))
         return {"pose": pick_pose_world,
+                "face": contact,  # where the cup meets the face
                 "contact": along_tool_z(contact, self.settings.press_m),
                 "pre": along_tool_z(contact, -self.settings.approach_m)}
+
+    def _configuration_at(self, plan, pose_world: np.ndarray) -> np.ndarray | None:
+        """Where ``plan``'s path passes nearest ``pose_world``'s position: between the two
+        nearest of its points, interpolated in joint space (points 20 ms apart, slow near the
+        end of a descend). None when the plan carries no path or passes farther than 2 mm."""
+        path_q = getattr(plan, "path_q", None)
+        if path_q is None or len(path_q) < 2:
+            return None
+        target = np.asarray(pose_world, dtype=float)[:3, 3]
+        tips = np.array([self.io.tool_pose(q)[:3, 3] for q in path_q])
+        best, best_m = None, PASSES_WITHIN_M
+        for a in range(len(path_q) - 1):
+            segment = tips[a + 1] - tips[a]
+            length_sq = float(segment @ segment)
+            t = 0.0 if length_sq == 0.0 else float(np.clip(
+                (target - tips[a]) @ segment / length_sq, 0.0, 1.0))
+            distance_m = float(np.linalg.norm(tips[a] + t * segment - target))
+            if distance_m <= best_m:
+                best, best_m = path_q[a] + t * (path_q[a + 1] - path_q[a]), distance_m
+        return best
 
     def _request_descend(self, above_source, pick):
         return self.io.plan_cartesian(above_source, [pick["pre"], pick["contact"]],

@@ -508,3 +508,25 @@ def test_an_approach_stopped_by_the_estop_goes_on_straight_down_or_again_from_th
     # At rest on the first point (the end of the joint move): straight down from there.
     waypoints, again = rest_of_approach([pre, contact], options, 0.18)
     assert [p[2, 3] for p in waypoints] == [0.096] and "via" not in again
+
+
+def test_the_configuration_where_a_descend_meets_the_face_is_found_on_its_path():
+    """The second lift planned ahead starts where the descend passes the face, 4 mm short of
+    its planned press: found on the plan's own points, interpolated between the nearest two."""
+    class LineIo(FakeIo):
+        def tool_pose(self, q):  # the tool 0.1 m lower per unit of joint 0, pointing down
+            pose = np.diag([1.0, -1.0, -1.0, 1.0])
+            pose[:3, 3] = (0.3, 0.1, 0.5 - 0.1 * q[0])
+            return pose
+
+    class PathPlan(FakePlan):
+        path_q = np.array([[x, 0.2, 0.0] for x in np.linspace(0.0, 4.0, 9)])
+
+    io = LineIo({})
+    face = io.tool_pose([3.96, 0.0, 0.0])  # 4 mm short of the end, between the last two points
+    q = program(io)._configuration_at(PathPlan("descend"), face)
+    np.testing.assert_allclose(q, [3.96, 0.2, 0.0], atol=1e-9)
+    beside = face.copy()
+    beside[0, 3] += 0.01  # 1 cm off the path: not where it passes
+    assert program(io)._configuration_at(PathPlan("descend"), beside) is None
+    assert program(io)._configuration_at(FakePlan("descend"), face) is None  # no path carried
