@@ -51,6 +51,7 @@ SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before 
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.tool_link_names)
 UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blocked or unreachable
+OUT_OF_REACH = "IK did not converge"  # ... and where IK found no pose on it (a joint limit)
 # A placed object's bottom this far above the pile under it: the lowering runs at full speed,
 # and a pile higher than seen by more than this is hit at up to 1 m/s, which sent lying cans
 # out of the bin (4 cm: a drop that keeps them in).
@@ -100,6 +101,10 @@ class TaskSettings:
     # A tilted face is approached up to this much closer to vertical than its normal: the lip
     # seals within 15 deg, and a less tilted wrist reaches more of the bin [deg].
     approach_tilt_relief_deg: float = 10.0
+    # ... and up to this much where that approach is out of the arm's reach: the seal's 15 deg
+    # less 2 deg for the error of the face's normal (in an offline sample, the seal's full
+    # 15 deg made 10 of 25 unreachable tilted faces reachable) [deg].
+    reach_tilt_relief_deg: float = 13.0
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     # Of the transfer, before the source view is clear: earlier, the held object still in the
@@ -420,12 +425,8 @@ class BinTransferProgram:
                 record.descend_from = "above_source"
             else:
                 descend, record.descend_from = descend_key, approach_from
-            for turn_deg in (retry_turns_deg(descend.reason) if descend.failed else ()):
-                pick = self._pick_poses(pick["pose"], turn_deg)
-                descend = self._wait_plan(self._request_descend(above_source, pick), record,
-                                          "descend")
-                if not descend.failed:
-                    break
+            if descend.failed:
+                descend, pick = self._descend_again(descend, pick, above_source, record)
             if descend.failed:
                 record.result = "plan_failed"
                 record.note = f"descend: {descend.reason}"
@@ -1014,9 +1015,11 @@ class BinTransferProgram:
             return self._pick_poses(pick_pose), seen
         return None
 
-    def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0):
+    def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0,
+                    relief_deg: float | None = None):
         current = self.io.tool_pose(self.io.named()["above_source"])
-        upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg)
+        upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg
+                                  if relief_deg is None else relief_deg)
         contact = turned_about_z(keep_yaw(upright, current), np.radians(turn_deg))
         return {"pose": pick_pose_world,
                 "face": contact,  # where the cup meets the face
@@ -1042,6 +1045,25 @@ class BinTransferProgram:
             if distance_m <= best_m:
                 best, best_m = path_q[a] + t * (path_q[a + 1] - path_q[a]), distance_m
         return best
+
+    def _descend_again(self, descend, pick, above_source, record):
+        """After a descend that could not be planned: the cup turned about its axis where the
+        tool itself was in the way (``retry_turns_deg``), or the face approached closer to
+        vertical (``reach_tilt_relief_deg``) where the line ran out of the arm's reach.
+        Returns the last descend tried and its pick."""
+        settings = self.settings
+        for turn_deg in retry_turns_deg(descend.reason):
+            pick = self._pick_poses(pick["pose"], turn_deg)
+            descend = self._wait_plan(self._request_descend(above_source, pick), record,
+                                      "descend")
+            if not descend.failed:
+                return descend, pick
+        if OUT_OF_REACH in descend.reason and \
+                settings.reach_tilt_relief_deg > settings.approach_tilt_relief_deg:
+            pick = self._pick_poses(pick["pose"], relief_deg=settings.reach_tilt_relief_deg)
+            descend = self._wait_plan(self._request_descend(above_source, pick), record,
+                                      "descend")
+        return descend, pick
 
     def _request_descend(self, above_source, pick):
         return self.io.plan_cartesian(above_source, [pick["pre"], pick["contact"]],

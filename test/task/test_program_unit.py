@@ -530,3 +530,64 @@ def test_the_configuration_where_a_descend_meets_the_face_is_found_on_its_path()
     beside[0, 3] += 0.01  # 1 cm off the path: not where it passes
     assert program(io)._configuration_at(PathPlan("descend"), beside) is None
     assert program(io)._configuration_at(FakePlan("descend"), face) is None  # no path carried
+
+
+def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
+    """IK found no pose on the line (a joint limit): the face approached up to the seal's
+    limit less a margin from its normal, once; a blocked line (a collision of the arm) is
+    not asked again, and a tool collision is tried with the cup turned as before."""
+    from scipy.spatial.transform import Rotation
+
+    class DescendIo(FakeIo):
+        def __init__(self, reasons):
+            super().__init__({})
+            self.reasons, self.asked = list(reasons), []
+
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+        def tool_pose(self, q):
+            return np.diag([1.0, -1.0, -1.0, 1.0])
+
+        def plan_cartesian(self, start, poses, options):
+            self.asked.append([np.asarray(p) for p in poses])
+            return f"descend{len(self.asked)}"
+
+        def wait_plan(self, key, timeout_s):
+            plan = FakePlan(key, failed=bool(self.reasons[0]))
+            plan.reason = self.reasons.pop(0)
+            return plan
+
+    face = np.diag([1.0, -1.0, -1.0, 1.0])
+    face[:3, :3] = Rotation.from_euler("x", 30, degrees=True).as_matrix() @ face[:3, :3]
+
+    def tilt_deg(pose):
+        return np.degrees(np.arccos(-pose[2, 2]))
+
+    out_of_reach = ("Cartesian path achieved 52.9 % of the line: waypoint 0: IK did not "
+                    "converge in 100 iterations: 14.5 mm and 2.74 deg from the pose")
+    settings = TaskSettings(approach_tilt_relief_deg=10.0, reach_tilt_relief_deg=13.0)
+    io = DescendIo(["", ""])
+    task = BinTransferProgram(io, settings)
+    pick = task._pick_poses(face)
+    assert tilt_deg(pick["contact"]) == pytest.approx(20.0)
+    failed = FakePlan("descend0", failed=True)
+    failed.reason = out_of_reach
+    descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
+    assert not descend.failed and len(io.asked) == 1
+    assert tilt_deg(again["contact"]) == pytest.approx(17.0)
+    np.testing.assert_allclose(again["face"][:3, 3], face[:3, 3])  # the same point
+    # A collision of the arm's own links: nothing more to try.
+    io = DescendIo([])
+    task = BinTransferProgram(io, settings)
+    failed.reason = ("Cartesian path achieved 60.1 % of the line: waypoint 0: collision "
+                     "lbr_iiwa_link_4 - source_bin (-1.0 mm)")
+    assert task._descend_again(failed, pick, np.zeros(7), PickRecordStub())[0] is failed
+    assert io.asked == []
+    # The tool in the way: the cup turns, first 90 deg, and the first that plans is taken.
+    io = DescendIo(["collision", ""])
+    task = BinTransferProgram(io, settings)
+    failed.reason = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
+                     "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
+    descend, _ = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
+    assert not descend.failed and len(io.asked) == 2
