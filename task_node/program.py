@@ -47,6 +47,10 @@ from task_node.placement import LetGo, PlaceChoice, choose_place, footprint_axis
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 PASSES_WITHIN_M = 0.002  # a planned path passes a pose this near it [m]
+# The lift is also planned ahead from this far before the descend's end, along the tool's
+# axis (the 4 mm press and 4 mm more): with the one from the end, the cup may stop anywhere
+# from 4 mm past the end to 12 mm short of it and lift at once [m].
+LIFT_ALSO_FROM_M = 0.008
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.tool_link_names)
@@ -464,17 +468,19 @@ class BinTransferProgram:
             lift_end[2, 3] += raise_m
             lift_path = [pick["pre"], lift_end]
             record.lift_raise_m = raise_m
-            # Planned ahead from where the descend ends and from where it meets the face: the
-            # cup mostly stops on the face, short of the planned press, and from there the
-            # first lift was too far off to run (half the lifts were planned at contact, and
-            # the arm waited for them after the seal).
+            # Planned ahead from where the descend ends and from LIFT_ALSO_FROM_M before that:
+            # the cup stops where the object stops it, and in the benches over half the lifts
+            # started too far from the planned end to run (0.008 rad is about 4 mm there).
+            # They were planned again at contact, and the arm waited for them after the seal.
             lift_options = f"held={held};start=planned{pace}"
             lift_keys = [(descend.final_q, io.plan_cartesian(descend.final_q, lift_path,
                                                              lift_options))]
-            face_q = self._configuration_at(descend, pick["face"])
-            if face_q is not None and float(np.max(np.abs(face_q - descend.final_q))) > \
+            short_q = self._configuration_at(
+                descend, along_tool_z(pick["contact"], -LIFT_ALSO_FROM_M))
+            if short_q is not None and float(np.max(np.abs(short_q - descend.final_q))) > \
                     CONTACT_REPLAN_RAD:
-                lift_keys.append((face_q, io.plan_cartesian(face_q, lift_path, lift_options)))
+                lift_keys.append((short_q, io.plan_cartesian(short_q, lift_path,
+                                                             lift_options)))
             place_radius_m = 0.5 * float(np.hypot(footprint[0], footprint[1]))
             chosen: list[PlaceChoice] = []
             transfer_key = None  # a raised lift's transfer starts where that lift ends
@@ -499,6 +505,10 @@ class BinTransferProgram:
             if float(np.max(np.abs(at_contact - lift_from))) > CONTACT_REPLAN_RAD:
                 # The cup stopped elsewhere: lift from there, planned while the seal forms.
                 lift_key = io.plan_cartesian(at_contact, lift_path, lift_options)
+                off_m = float(np.linalg.norm(io.tool_pose(at_contact)[:3, 3]
+                                             - io.tool_pose(descend.final_q)[:3, 3]))
+                record.note = f"lift planned at contact: the cup stopped {1000 * off_m:.1f} mm " \
+                    "off the descend's end"
             if settings.mode == "async" and not raise_m:
                 # Asked for after that lift, not during the descend: the planner answers in
                 # order, and a lift queued behind the lowerings kept the arm waiting after the

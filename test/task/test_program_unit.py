@@ -511,8 +511,8 @@ def test_an_approach_stopped_by_the_estop_goes_on_straight_down_or_again_from_th
 
 
 def test_the_configuration_where_a_descend_meets_the_face_is_found_on_its_path():
-    """The second lift planned ahead starts where the descend passes the face, 4 mm short of
-    its planned press: found on the plan's own points, interpolated between the nearest two."""
+    """The second lift planned ahead starts where the descend passes a pose short of its end:
+    found on the plan's own points, interpolated between the nearest two."""
     class LineIo(FakeIo):
         def tool_pose(self, q):  # the tool 0.1 m lower per unit of joint 0, pointing down
             pose = np.diag([1.0, -1.0, -1.0, 1.0])
