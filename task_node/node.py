@@ -531,6 +531,18 @@ class TaskNode(Node):
         send()
         return key
 
+    def plan_outcome(self, key: str) -> bool | None:
+        """Without waiting or taking the answer: None until the planner answered ``key``,
+        then whether it planned it."""
+        with self._condition:
+            entry = self._plans.get(key, {})
+            status = entry.get("status")
+            if status is None:
+                return None
+            if status["result"] != "ok":
+                return False
+            return True if "msg" in entry else None
+
     def wait_plan(self, key: str, timeout_s: float) -> Plan:
         def answered():
             entry = self._plans.get(key, {})

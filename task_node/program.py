@@ -51,6 +51,10 @@ PASSES_WITHIN_M = 0.002  # a planned path passes a pose this near it [m]
 # axis (the 4 mm press and 4 mm more): with the one from the end, the cup may stop anywhere
 # from 4 mm past the end to 12 mm short of it and lift at once [m].
 LIFT_ALSO_FROM_M = 0.008
+# How long into the descend the first lift's answer is waited for before the ones without the
+# held body are asked for where it was refused (the planner refuses a lift in ~30 ms) [1].
+LIFT_VERDICT_SHARE = 0.4
+LIFT_VERDICT_POLL_S = 0.02  # [s]
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.tool_link_names)
@@ -473,14 +477,14 @@ class BinTransferProgram:
             # started too far from the planned end to run (0.008 rad is about 4 mm there).
             # They were planned again at contact, and the arm waited for them after the seal.
             lift_options = f"held={held};start=planned{pace}"
-            lift_keys = [(descend.final_q, io.plan_cartesian(descend.final_q, lift_path,
-                                                             lift_options))]
+            lift_starts = [descend.final_q]
             short_q = self._configuration_at(
                 descend, along_tool_z(pick["contact"], -LIFT_ALSO_FROM_M))
             if short_q is not None and float(np.max(np.abs(short_q - descend.final_q))) > \
                     CONTACT_REPLAN_RAD:
-                lift_keys.append((short_q, io.plan_cartesian(short_q, lift_path,
-                                                             lift_options)))
+                lift_starts.append(short_q)
+            lifts = [(q, io.plan_cartesian(q, lift_path, lift_options), True)
+                     for q in lift_starts]
             place_radius_m = 0.5 * float(np.hypot(footprint[0], footprint[1]))
             chosen: list[PlaceChoice] = []
             transfer_key = None  # a raised lift's transfer starts where that lift ends
@@ -493,18 +497,23 @@ class BinTransferProgram:
                                        chosen)
             if settings.mode != "async":
                 choose()
-            at_contact = self._execute_into_contact(
-                descend, "descend", record,
-                meanwhile=choose if settings.mode == "async" else None)
+            meanwhile = functools.partial(
+                self._while_descending, choose if settings.mode == "async" else None, lifts,
+                lift_path, pace, io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s)
+            at_contact = self._execute_into_contact(descend, "descend", record,
+                                                    meanwhile=meanwhile)
             if not chosen:  # the move failed before it was under way
                 choose()
             spot = chosen[0]
             slot = spot.slot
-            lift_from, lift_key = min(
-                lift_keys, key=lambda item: float(np.max(np.abs(at_contact - item[0]))))
-            if float(np.max(np.abs(at_contact - lift_from))) > CONTACT_REPLAN_RAD:
+            near = sorted((item for item in lifts
+                           if float(np.max(np.abs(at_contact - item[0]))) <= CONTACT_REPLAN_RAD),
+                          key=lambda item: (not item[2], float(np.max(np.abs(at_contact
+                                                                            - item[0])))))
+            if not near:
                 # The cup stopped elsewhere: lift from there, planned while the seal forms.
-                lift_key = io.plan_cartesian(at_contact, lift_path, lift_options)
+                near = [(at_contact, io.plan_cartesian(at_contact, lift_path, lift_options),
+                         True)]
                 off_m = float(np.linalg.norm(io.tool_pose(at_contact)[:3, 3]
                                              - io.tool_pose(descend.final_q)[:3, 3]))
                 record.note = f"lift planned at contact: the cup stopped {1000 * off_m:.1f} mm " \
@@ -517,7 +526,10 @@ class BinTransferProgram:
                     above_source, spot, named, held, box[2], pace)
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
-            lift = self._wait_plan(lift_key, record, "lift")
+            for _, key, _ in near:  # with the held body first, then without it
+                lift = self._wait_plan(key, record, "lift")
+                if not lift.failed:
+                    break
             if lift.failed:  # lift without the held body: the check is then the arm's only
                 lift = self._wait_plan(io.plan_cartesian(
                     io.current_q(), lift_path, f"start=planned{pace}"), record, "lift")
@@ -1035,6 +1047,27 @@ class BinTransferProgram:
                 "face": contact,  # where the cup meets the face
                 "contact": along_tool_z(contact, self.settings.press_m),
                 "pre": along_tool_z(contact, -self.settings.approach_m)}
+
+    def _while_descending(self, choose, lifts: list, lift_path, pace: str,
+                          until_s: float) -> None:
+        if choose is not None:
+            choose()
+        lifts.extend(self._lifts_without_held(lifts, lift_path, pace, until_s))
+
+    def _lifts_without_held(self, lifts, lift_path, pace: str, until_s: float) -> list:
+        """While the arm descends: once the first lift planned with the held body is refused
+        (until ``until_s`` at most), the same lifts without it, asked for at once, so they are
+        there at contact. A held object perceived a few mm into a wall made its lift fail
+        (23 of 45 picks in a 4-seed bench); the lift without it was planned only after the
+        seal, and the arm waited for it (0.16 s a pick)."""
+        io = self.io
+        first_key = lifts[0][1]
+        while io.plan_outcome(first_key) is None and io.now_s() < until_s:
+            io.wait_until(min(io.now_s() + LIFT_VERDICT_POLL_S, until_s))
+        if io.plan_outcome(first_key) is not False:
+            return []
+        return [(q, io.plan_cartesian(q, lift_path, f"start=planned{pace}"), False)
+                for q, _, held in lifts if held]
 
     def _configuration_at(self, plan, pose_world: np.ndarray) -> np.ndarray | None:
         """Where ``plan``'s path passes nearest ``pose_world``'s position: between the two

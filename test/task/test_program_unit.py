@@ -591,3 +591,33 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
                      "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
     descend, _ = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
     assert not descend.failed and len(io.asked) == 2
+
+
+def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm_descends():
+    class VerdictIo(FakeIo):
+        def __init__(self, outcome_at_s):
+            super().__init__({})
+            self.time_s, self.outcome_at_s, self.asked = 0.0, outcome_at_s, []
+
+        def now_s(self):
+            return self.time_s
+
+        def wait_until(self, time_s):
+            self.time_s = time_s
+
+        def plan_outcome(self, key):
+            return False if self.time_s >= self.outcome_at_s else None
+
+        def plan_cartesian(self, start, poses, options):
+            self.asked.append((tuple(start), options))
+            return f"lift{len(self.asked)}"
+
+    lifts = [((0.0,) * 7, "held1", True), ((0.1,) * 7, "held2", True)]
+    io = VerdictIo(outcome_at_s=0.1)  # refused 0.1 s into the descend
+    extra = program(io)._lifts_without_held(lifts, ["path"], ";speed=0.50", until_s=0.6)
+    assert [(item[0], item[2]) for item in extra] == [((0.0,) * 7, False), ((0.1,) * 7, False)]
+    assert [options for _, options in io.asked] == ["start=planned;speed=0.50"] * 2
+    assert io.time_s == pytest.approx(0.1, abs=0.021)  # asked as soon as it was refused
+    io = VerdictIo(outcome_at_s=1.0)  # no answer by the deadline: nothing more asked
+    assert program(io)._lifts_without_held(lifts, ["path"], "", until_s=0.6) == []
+    assert io.asked == [] and io.time_s == pytest.approx(0.6)
