@@ -64,6 +64,12 @@ def _moved_again(arm: list, since_s: float, rest_rad_s: float = 0.02, rest_s: fl
     return None
 
 
+def _monotonic_at(arm: list, sim_s: float) -> float | None:
+    """Monotonic time of the first joint state stamped at or after ``sim_s`` (``arm``: as for
+    ``_moved_again``); None if none was."""
+    return next((t for t, _, stamp_s in arm if stamp_s >= sim_s), None)
+
+
 def _first_whole_pick_end(events: list, working_sim_s: float) -> float:
     """Sim time at which the first object sealed at or after ``working_sim_s`` was let go in the
     target bin (events: (sim s, object, from, to)); infinity when none was."""
@@ -189,6 +195,22 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
                     moved = _moved_again(got["arm"], respawned_s)
                     if moved is not None and (first_work_s is None or moved[0] < first_work_s):
                         first_work_s, working_sim_s = moved
+                if killed == "perception_node":
+                    # Its status is published once it answers: this probe may discover the
+                    # new publisher seconds after that (in one suite run it first heard the
+                    # respawned node 6 s after "up", while the task's log shows the request
+                    # it sent again answered 1 s after the node rejoined). The task's own
+                    # record of the first detection made from a frame taken after the kill
+                    # (only the respawned node can have made it), at its answer's sim time
+                    # placed on the wall clock by the joint states' stamps, is that work too.
+                    answered_at = dict(report["sensing"])  # request -> answer, sim s
+                    answered = [answered_at[d[0]] for d in report["detections"]
+                                if d[1] is not None and d[1] > killed_sim_s
+                                and d[2] != "error" and d[0] in answered_at]
+                    at = _monotonic_at(got["arm"], min(answered)) if answered else None
+                    if at is not None and at >= respawned_s and (
+                            first_work_s is None or at < first_work_s):
+                        first_work_s, working_sim_s = at, min(answered)
                 events = list(places.events)
             logs = {n: p.output() for n, p in nodes.items()}
         finally:
