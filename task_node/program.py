@@ -473,9 +473,8 @@ class BinTransferProgram:
             lift_path = [pick["pre"], lift_end]
             record.lift_raise_m = raise_m
             # Planned ahead from where the descend ends and from LIFT_ALSO_FROM_M before that:
-            # the cup stops where the object stops it, and in the benches over half the lifts
-            # started too far from the planned end to run (0.008 rad is about 4 mm there).
-            # They were planned again at contact, and the arm waited for them after the seal.
+            # the cup stops where the object stops it, and a lift more than 0.008 rad (about
+            # 4 mm there) from where it stopped is planned again at contact, while the arm waits.
             lift_options = f"held={held};start=planned{pace}"
             lift_starts = [descend.final_q]
             short_q = self._configuration_at(
