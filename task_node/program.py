@@ -505,10 +505,10 @@ class BinTransferProgram:
                 choose()
             spot = chosen[0]
             slot = spot.slot
-            near = sorted((item for item in lifts
-                           if float(np.max(np.abs(at_contact - item[0]))) <= CONTACT_REPLAN_RAD),
-                          key=lambda item: (not item[2], float(np.max(np.abs(at_contact
-                                                                            - item[0])))))
+            off_rad = [float(np.max(np.abs(at_contact - q))) for q, _, _ in lifts]
+            near = [lifts[i] for i in sorted(  # with the held body first, then the nearest
+                (i for i, off in enumerate(off_rad) if off <= CONTACT_REPLAN_RAD),
+                key=lambda i: (not lifts[i][2], off_rad[i]))]
             if not near:
                 # The cup stopped elsewhere: lift from there, planned while the seal forms.
                 near = [(at_contact, io.plan_cartesian(at_contact, lift_path, lift_options),
@@ -1043,7 +1043,6 @@ class BinTransferProgram:
                                   if relief_deg is None else relief_deg)
         contact = turned_about_z(keep_yaw(upright, current), np.radians(turn_deg))
         return {"pose": pick_pose_world,
-                "face": contact,  # where the cup meets the face
                 "contact": along_tool_z(contact, self.settings.press_m),
                 "pre": along_tool_z(contact, -self.settings.approach_m)}
 

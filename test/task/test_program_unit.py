@@ -576,7 +576,9 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
     assert not descend.failed and len(io.asked) == 1
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
-    np.testing.assert_allclose(again["face"][:3, 3], face[:3, 3])  # the same point
+    from task_node.grasp import along_tool_z
+    unpressed = along_tool_z(again["contact"], -settings.press_m)
+    np.testing.assert_allclose(unpressed[:3, 3], face[:3, 3])  # the same point
     # A collision of the arm's own links: nothing more to try.
     io = DescendIo([])
     task = BinTransferProgram(io, settings)
