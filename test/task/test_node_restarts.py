@@ -162,16 +162,18 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
             with lock:
                 killed_sim_s = float(got.get("summary", {}).get("sim_time_s", 0.0))
             os.killpg(nodes[killed].popen.pid, signal.SIGKILL)
-            def subscriptions() -> int:
-                return sum(i.node_name == killed for i in
-                           probe.node.get_subscriptions_info_by_topic(LISTENS_ON[killed]))
-            before = subscriptions()  # DDS lists the killed one until its lease runs out
+            def subscriptions() -> set:
+                return {tuple(i.endpoint_gid) for i in
+                        probe.node.get_subscriptions_info_by_topic(LISTENS_ON[killed])
+                        if i.node_name == killed}
+            # DDS lists the killed one until its lease runs out, which may be before or after
+            # the respawned one appears: the new one is a subscription not listed at the kill.
+            before = subscriptions()
             probe.wait_for(lambda: step() or supervisor.respawns[killed] == 1, 30.0,
                            f"{killed} respawned", period_s=0.05)
             respawned_s = time.monotonic()
-            probe.wait_for(lambda: step() or subscriptions() > before or (
-                subscriptions() >= 1 and before == 0), 60.0, f"the respawned {killed} up",
-                           period_s=0.05)
+            probe.wait_for(lambda: step() or bool(subscriptions() - before), 60.0,
+                           f"the respawned {killed} up", period_s=0.05)
             up_s = time.monotonic()
             probe.wait_for(lambda: step() or got.get("report"), 600.0,
                            "the report of the run", period_s=0.1)
