@@ -623,3 +623,63 @@ def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm
     io = VerdictIo(outcome_at_s=1.0)  # no answer by the deadline: nothing more asked
     assert program(io)._lifts_without_held(lifts, ["path"], "", until_s=0.6) == []
     assert io.asked == [] and io.time_s == pytest.approx(0.6)
+
+
+def test_the_spot_is_chosen_again_over_its_slot_once_the_look_after_the_last_placement_is_in():
+    """Async, during the transfer: the spot was chosen with the last object let go counted at
+    the top it was held to have; once the look after it is in (never waited for), the spot is
+    chosen again over the same slot, and where it moved its lowerings are asked for anew."""
+    from cell_core.height_grid import HeightGrid
+    from task_node.placement import LetGo
+
+    class LookIo(PlanarIo):
+        def __init__(self):
+            super().__init__({})
+            self.ready, self.lowered_to = False, []
+
+        def detection_ready(self, key):
+            return self.ready
+
+        def wait_detection(self, key, timeout_s):
+            return look
+
+        def plan_cartesian(self, start, poses, options):
+            self.lowered_to.append(poses[-1][:3, 3].copy())
+            return f"lower{len(self.lowered_to)}"
+
+    class Record:
+        index, place_spot, placement, target_heights = 3, "chosen before the look", "", ""
+
+    io = LookIo()
+    task = program(io)
+    top = np.full((10, 8), 0.01)
+    top[:5, :] = 0.12  # a pile over the -x half
+    task._target_heights = HeightGrid((0.0, 0.0), 0.0, 0.04, top)
+    # The last object let go over the +x half, held so that its top was thought 0.30 m.
+    task._unseen_placements = [LetGo(3, np.array([0.1, 0.0]), np.array([1.0, 0.0]),
+                                     (0.2, 0.32), 0.30)]
+    named = {"above_source": np.array([0.6, 0.0]), "above_target": np.zeros(2),
+             "above_target_1": np.array([0.1, 0.0])}
+    box = (0.06, 0.06, 0.04)
+    spot = task._place_spot(named, box)
+    assert spot.support_z_m == pytest.approx(0.12) and spot.xy_world[0] < 0.0
+    task._placement_pending = (Record(), "look")
+    record, again = Record(), []
+    task._choose_spot_again(record, named, box, None, spot, "box", "", again)
+    assert again == [] and io.lowered_to == [], "the look is not in: nothing changes"
+    # It is in: the object lay down flat, 5 cm high, over the +x half.
+    fell = top.copy()
+    fell[5:, :] = 0.05
+    look = type("Look", (), {"result": "ok", "heights": HeightGrid((0.0, 0.0), 0.0, 0.04, fell),
+                             "occupied_px": 100})()
+    io.ready = True
+    task._choose_spot_again(record, named, box, None, spot, "box", "", again)
+    (new, keys), = again
+    assert new.slot == spot.slot and new.support_z_m == pytest.approx(0.05)
+    assert new.xy_world[0] > 0.0 and keys
+    np.testing.assert_allclose(io.lowered_to[0][:2], new.xy_world)  # lowered there
+    assert "chosen again" in record.place_spot and task._unseen_placements == []
+    # A look that leaves the spot where it was asks for nothing.
+    task._placement_pending, again, asked = (Record(), "look"), [], len(io.lowered_to)
+    task._choose_spot_again(record, named, box, None, new, "box", "", again)
+    assert again == [] and len(io.lowered_to) == asked
