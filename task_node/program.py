@@ -781,10 +781,13 @@ class BinTransferProgram:
             # Where the wrist cannot rise straight, on the diagonal to above the source bin, as
             # a pick's lift goes.
             self._rise_out(above_source, over, record, "rise, holding")
-        self._execute_replanning(
-            None, lambda: io.plan_joint(io.current_q(), above_source,
-                                        "held=envelope;start=planned"),
-            "to source, holding", record)
+        if float(np.max(np.abs(io.current_q() - above_source))) > ALREADY_THERE_RAD:
+            # Killed between the lift and the transfer, the arm is there already: a move of
+            # no length has no timing (toppra refuses it), and the run failed on it (CI).
+            self._execute_replanning(
+                None, lambda: io.plan_joint(io.current_q(), above_source,
+                                            "held=envelope;start=planned"),
+                "to source, holding", record)
         # Down into the bin until what it holds rests on the pile (a move into contact, slow:
         # nobody knows how far it hangs), checked for the arm alone. Released where the
         # largest catalogued object would clear the rim (as before), a cereal box fell 25 cm

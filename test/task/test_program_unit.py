@@ -213,6 +213,23 @@ def test_an_object_held_at_start_is_carried_and_lowered_into_the_source_and_let_
     assert task.put_back_at_start and not io.vacuum_on
 
 
+def test_an_object_held_at_start_over_the_source_already_is_lowered_from_there():
+    """Killed between the lift and the transfer: the arm holds at above_source already, and a
+    move of no length there (toppra has no timing for it) is not asked for."""
+    class ThereIo(HoldingIo):
+        def __init__(self):
+            super().__init__()
+            self.outcomes = {"cartesian1": ["ok"], "joint2": ["ok"]}
+
+        def current_q(self):
+            return np.ones(7) + 1e-4
+    io = ThereIo()
+    task = BinTransferProgram(io, TaskSettings(target_rim_z_m=0.17, largest_extent_m=0.2))
+    task._put_back_held(np.ones(7), type("R", (), {"waits": [], "ideal_s": 0.0})())
+    assert [c[0] for c in io.calls] == ["cartesian", "suction", "joint"]
+    assert io.executed == ["cartesian1:ok", "joint2:ok"] and not io.vacuum_on
+
+
 class HoldingLowIo(HoldingIo):
     """Holding, with the cup down in the bin: the task node was killed mid-pick."""
 
