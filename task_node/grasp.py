@@ -59,15 +59,6 @@ def toward_vertical(pose_world: np.ndarray, max_deg: float) -> np.ndarray:
     return turned
 
 
-ROLLS_BELOW_COS = 0.5  # a cylinder picked on a face this far from its end (60 deg) lies
-
-
-def rolls(seen: SeenObject | None, pick_pose_world: np.ndarray) -> bool:
-    """A cylinder picked on its side: held so, it is let go lying, and rolls."""
-    return seen is not None and seen.cylinder and abs(float(
-        pick_pose_world[:3, 2] @ seen.pose_world[:3, 2])) < ROLLS_BELOW_COS
-
-
 def along_tool_z(pose_world: np.ndarray, distance_m: float) -> np.ndarray:
     """The pose moved ``distance_m`` along its own z (negative: back out of the face)."""
     moved = pose_world.copy()

@@ -39,7 +39,6 @@ from task_node.grasp import (
     held_box_in_tool,
     keep_yaw,
     object_at,
-    rolls,
     top_z_m,
     toward_vertical,
     turned_about_z,
@@ -1101,17 +1100,14 @@ class BinTransferProgram:
 
     # --- choices ----------------------------------------------------------------------------
     def _choose(self, detection, attempts_by_object):
-        """Perception's best pick that has not failed too often, with the object it is on; a
-        pick on the side of a cylinder before any other (``rolls``), while the target bin's
-        floor is free: let go lying on a pile above the rim, cans rolled off it and out (6 of
-        the 9 objects lost in a 10-seed bench)."""
-        usable = [p for p in detection.picks if attempts_by_object.get(_key_pose(p), 0)
-                  < self.settings.max_attempts_per_object]
-        if not usable:
-            return None
-        on = [(p, object_at(p, detection.objects)) for p in usable]
-        pick_pose, seen = next(((p, o) for p, o in on if rolls(o, p)), on[0])
-        return self._pick_poses(pick_pose), seen
+        """Perception's best pick that has not failed too often, with the object it is on."""
+        for pick_pose in detection.picks:
+            if attempts_by_object.get(_key_pose(pick_pose), 0) >= \
+                    self.settings.max_attempts_per_object:
+                continue
+            seen = object_at(pick_pose, detection.objects)
+            return self._pick_poses(pick_pose), seen
+        return None
 
     def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0,
                     relief_deg: float | None = None):

@@ -737,35 +737,3 @@ def test_a_lowering_whose_line_from_the_slot_meets_the_pile_goes_over_the_spot_f
     io.paths = []
     task._request_lowerings(spot, named, "box", 0.08, "", (0.06, 0.06))
     assert len(io.paths[0]) == 1, "nothing on the way: one line"
-
-
-def test_a_pick_on_the_side_of_a_cylinder_comes_before_perceptions_best_pick():
-    """Let go lying on a pile above the rim, cans rolled off it and out: while the target
-    floor is free, a pick that holds a cylinder by its side goes first."""
-    from task_node.grasp import SeenObject
-
-    def down_at(x):
-        pose = np.eye(4)
-        pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
-        pose[:3, 3] = (x, 0.0, 0.1)
-        return pose
-    box_pose, lying, upright = np.eye(4), np.eye(4), np.eye(4)
-    box_pose[:3, 3] = (0.5, 0.0, 0.05)
-    lying[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # axis x
-    lying[:3, 3] = (0.7, 0.0, 0.1 - 0.033)
-    upright[:3, 3] = (0.9, 0.0, 0.1 - 0.06)
-    box = SeenObject("tea_box", box_pose, np.array([0.14, 0.08, 0.1]), False)
-    can = SeenObject("can", lying, np.array([0.066, 0.066, 0.12]), True)
-    standing = SeenObject("can", upright, np.array([0.066, 0.066, 0.12]), True)
-    detection = type("D", (), {"picks": [down_at(0.5), down_at(0.9), down_at(0.7)],
-                               "objects": [box, standing, can]})()
-
-    class AboveIo(PlanarIo):
-        def named(self):
-            return {"above_source": np.zeros(2)}
-    task = program(AboveIo({}))
-    poses, seen = task._choose(detection, {})
-    assert seen is can and poses["pose"][0, 3] == pytest.approx(0.7)
-    detection.picks = [down_at(0.5), down_at(0.9)]  # the can standing: held upright
-    assert task._choose(detection, {})[1] is box
-    assert task._choose(type("D", (), {"picks": [], "objects": []})(), {}) is None
