@@ -156,9 +156,9 @@ def straight_down_from_z(heights: HeightGrid, let_go: list[LetGo], slot_tool_wor
     tool) to pass ``clearance_m`` over the pile on the straight line from the slot's pose
     ``slot_tool_world`` (the highest top under the footprint, as it is at the spot, at each of
     ``samples`` points on the line); None where the one line from the slot down to
-    ``low_tool_z_m`` over the spot clears it. At most the slot's height. The planner does not
-    know the pile: 3 of the 10 objects lost from the target bin in seven benches (all jars on
-    the pile) left it while the next object, held, was lowered to a spot beside the pile."""
+    ``low_tool_z_m`` over the spot clears it. The planner does not know the pile: a jar the
+    line to a spot on the floor beside the pile went through was knocked out of the bin (3 of
+    10 objects lost from the target bin over six benches). At most the slot's height."""
     if choice.x_axis_world is None:
         return None
     c, s = np.cos(heights.yaw_rad), np.sin(heights.yaw_rad)
