@@ -43,13 +43,7 @@ from task_node.grasp import (
     toward_vertical,
     turned_about_z,
 )
-from task_node.placement import (
-    LetGo,
-    PlaceChoice,
-    choose_place,
-    footprint_axis_world,
-    straight_down_from_z,
-)
+from task_node.placement import LetGo, PlaceChoice, choose_place, footprint_axis_world
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 PASSES_WITHIN_M = 0.002  # a planned path passes a pose this near it [m]
@@ -531,7 +525,7 @@ class BinTransferProgram:
                 # order, and a lift queued behind the lowerings kept the arm waiting after the
                 # seal (0.19 s a pick); lift and transfer leave them 2 s.
                 transfer_key, place_keys, return_key = self._request_place(
-                    above_source, spot, named, held, box[2], pace, footprint_m=footprint or box)
+                    above_source, spot, named, held, box[2], pace)
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
             for _, key, _ in near:  # with the held body first, then without it
@@ -563,7 +557,7 @@ class BinTransferProgram:
             if transfer_key is None and settings.mode == "async":  # planned while it lifts
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace,
-                    transfer_from=lift.final_q if raise_m else None, footprint_m=footprint or box)
+                    transfer_from=lift.final_q if raise_m else None)
             lifted = self._execute_replanning(
                 lift, lambda path=lift_path, pace=pace: io.plan_cartesian(
                     io.current_q(), path, f"start=planned{pace}"), "lift", record)
@@ -575,8 +569,7 @@ class BinTransferProgram:
             if settings.mode != "async":
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace,
-                    transfer_from=lifted.final_q if raise_m else None,
-                    footprint_m=footprint or box)
+                    transfer_from=lifted.final_q if raise_m else None)
             transfer = self._wait_plan(transfer_key, record, "transfer")
             if transfer.failed and raise_m:  # down onto above the source bin, and from there
                 self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
@@ -1003,8 +996,7 @@ class BinTransferProgram:
                 and abs(new_z - old_z) < RECHOOSE_MOVED_M
                 and abs(new.turn_rad - spot.turn_rad) < 1e-3):
             return
-        again.append((new, self._request_lowerings(new, named, held, box[2], pace,
-                                                   footprint or box)))
+        again.append((new, self._request_lowerings(new, named, held, box[2], pace)))
         record.place_spot = "{}; chosen again after the last look: {:+.3f} {:+.3f} turn " \
             "{:+.0f} deg support {}".format(
                 record.place_spot, *new.xy_world, math.degrees(new.turn_rad),
@@ -1033,24 +1025,21 @@ class BinTransferProgram:
         return PlaceChoice(slot, self.io.tool_pose(named[slot])[:2, 3].copy(), None)
 
     def _request_place(self, above_source, spot: PlaceChoice, named, held, height_m,
-                       pace: str = "", transfer_from=None, footprint_m=None):
+                       pace: str = "", transfer_from=None):
         """Transfer to ``spot``'s slot (from ``transfer_from``, where a raised lift ends, else
         from above the source bin), the lowerings there (to its position, the object's bottom
         just above the pile; in case that is refused, just above the rim; and then straight
         down over the slot) and the return (planner keys)."""
         transfer_key = self._request_transfer(
             above_source if transfer_from is None else transfer_from, spot, named, pace)
-        place_keys = self._request_lowerings(spot, named, held, height_m, pace, footprint_m)
+        place_keys = self._request_lowerings(spot, named, held, height_m, pace)
         return_key = self.io.plan_joint(named[spot.slot], above_source, "start=planned")
         return transfer_key, place_keys, return_key
 
-    def _request_lowerings(self, spot: PlaceChoice, named, held, height_m, pace: str,
-                           footprint_m=None) -> list:
+    def _request_lowerings(self, spot: PlaceChoice, named, held, height_m, pace: str) -> list:
         """The lowerings over ``spot``'s slot (planner keys): to its position, the object's
         bottom just above the pile; in case that is refused, just above the rim; and then
-        straight down over the slot. To the spot, on one line from the slot where that line
-        keeps the held object (``footprint_m``: its outline) clear of the pile seen, else to
-        over the spot first and straight down from there (placement.straight_down_from_z)."""
+        straight down over the slot."""
         io, settings = self.io, self.settings
         over_slot = io.tool_pose(named[spot.slot])
         rim_bottom_z = settings.target_rim_z_m + settings.place_clearance_m
@@ -1059,28 +1048,17 @@ class BinTransferProgram:
         # let go (then the object bounced off the pile and out of the bin).
         bottom_z = rim_bottom_z if spot.support_z_m is None else \
             spot.support_z_m + PILE_CLEARANCE_M
-        # (tool xy, bottom z, turn, at the spot)
-        lowerings = [(spot.xy_world, bottom_z, spot.turn_rad, True)]
+        lowerings = [(spot.xy_world, bottom_z, spot.turn_rad)]  # (tool xy, bottom z, turn)
         if rim_bottom_z > bottom_z + 0.01:
-            lowerings.append((spot.xy_world, rim_bottom_z, spot.turn_rad, True))
+            lowerings.append((spot.xy_world, rim_bottom_z, spot.turn_rad))
         if np.linalg.norm(spot.xy_world - over_slot[:2, 3]) > 1e-3 or spot.turn_rad:
-            lowerings.append((over_slot[:2, 3], max(bottom_z, rim_bottom_z), 0.0, False))
+            lowerings.append((over_slot[:2, 3], max(bottom_z, rim_bottom_z), 0.0))
         place_keys = []
-        for xy, bottom_z, turn_rad, at_spot in lowerings:
+        for xy, bottom_z, turn_rad in lowerings:
             low = turned_about_z(over_slot, turn_rad)
             low[:2, 3] = xy
             low[2, 3] = min(over_slot[2, 3], bottom_z + height_m)
-            path = [low]
-            over_z = None if not at_spot or footprint_m is None or \
-                self._target_heights is None else straight_down_from_z(
-                    self._target_heights, self._unseen_placements, over_slot, spot,
-                    footprint_m[:2], height_m, low[2, 3], settings.target_rim_z_m,
-                    PILE_CLEARANCE_M)
-            if over_z is not None:
-                over = low.copy()
-                over[2, 3] = over_z
-                path = [over, low]
-            place_keys.append(io.plan_cartesian(named[spot.slot], path,
+            place_keys.append(io.plan_cartesian(named[spot.slot], [low],
                                                 f"held={held};start=planned{pace}"))
         return place_keys
 
