@@ -5,8 +5,7 @@ go since that look, is the pile. A held object's footprint (the box it fills in 
 from above: a rectangle turned as the tool is over the slot it arrives at) is tried at every
 position, on a 1 cm lattice, where it lies wholly inside the bin's walls with a margin and within
 ``reach_m`` of a slot (the planner's precomputed configurations over the target bin, from which
-the lowering runs straight, diagonally if need be). The spot kept is the lowest support (plus
-the costs below), then the
+the lowering runs straight, diagonally if need be). The spot kept is the lowest support, then the
 flattest (least difference between the highest and the mean top under the footprint), then the
 least turn of the cup (it turns on the way down to line the footprint up with the bin's length
 or width where that gives a lower or flatter support: a large box held askew fits only lined
@@ -15,21 +14,14 @@ wall (bottom-left fill, as packing heuristics do: objects set down in the middle
 corner first cut the floor into pieces too small for the large ones that come later), then the
 nearest its slot. Inside the walls, an object that lands tilted or slides stays in the bin; on
 the lowest support the pile fills from the floor up instead of growing a heap that spills.
-A spot costs more than its support where the object would not rest level there (it would be
-carried by a few cells on one side, a can under the corner of a shoe box; ``_tilts``:
-``TILT_COST_M``; a shoe box set on a can lay askew, and the jar set on it next rolled off the
-pile), where what carries it was not measured (an object let go since the look, whose top is
-estimated from how it was held, or cells the camera did not see: ``ESTIMATE_COST_M``; a box
-held askew falls over when let go, and what is set on the top it was thought to have drops from
-there), and where the object set on the pile would stand above the rim near a wall, nearer than
-``high_wall_margin_m`` (``SPILL_COST_M``; a can and a jar let go on a pile above the rim against
-the -x wall, where the fill starts, rolled off over it). These are costs, not rules before all
-others: as rules (level first, then away from the walls) they sent objects onto the few level
-tops left in the middle, up to 0.53 m high; 3 of the 4 jars lost in a 10-seed bench were let
-go on supports 0.26-0.34 m high. Replayed on that bench's recorded looks, the costs lowered the
-support of 54 of 196 choices, the mean by 2.4 cm. On the floor the walls hold it: a tall box
-stood upright goes against them, not into the middle, where it cut the floor into pieces too
-small for a shoe box.
+Before all of these: a spot where the object would not rest level (it would be carried by
+a few cells on one side, a can under the corner of a shoe box) is taken only where no other is
+left (``_tilts``): a shoe box set on a can lay askew, and the jar set on it next rolled off the
+pile. Then: an object set on the pile (not the floor) that will stand above the rim
+goes no nearer a wall than ``high_wall_margin_m`` where any spot allows it (a can and a jar let
+go on a pile above the rim against the -x wall, where the fill starts, rolled off over it). On
+the floor the walls hold it: a tall box stood upright goes against them, not into the middle,
+where it cut the floor into pieces too small for a shoe box.
 """
 
 from __future__ import annotations
@@ -47,12 +39,6 @@ ON_PILE_M = 0.02  # a support this far above the lowest cell is on the pile, not
 TILT_TOLERANCE_M = 0.015  # cells this close to the highest under a footprint carry it [m]
 MIN_CARRIED_SHARE = 0.3  # ... and an object carried by fewer of its cells than this tilts
 ASTRIDE = 0.9  # a cell whose centre is within this share of its half width of an axis is on both
-# How much higher than its support a spot counts [m] where the object would rest askew, where
-# what carries it was not measured, and where it would stand above the rim near a wall: a level
-# spot wins over a tilted one about as high, not over one far lower.
-TILT_COST_M = 0.05
-ESTIMATE_COST_M = 0.05
-SPILL_COST_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -93,7 +79,7 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
     to_bin = np.array([[c, s], [-s, c]])  # world xy -> bin xy (about the bin's centre)
     centre = np.asarray(heights.center_xy_m, dtype=float)
     cells = _cell_centres_bin(heights)
-    tops, estimated = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)
+    tops = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)
     cell_tops = tops.ravel()
     floor_z = float(np.min(cell_tops))  # the lowest seen: the floor, or the pile's lowest
     half_l, half_w = inner_size_m[0] / 2 - wall_margin_m, inner_size_m[1] / 2 - wall_margin_m
@@ -120,9 +106,8 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
         highest = np.where(under, cell_tops[None, :], -np.inf).max(axis=1)
         mean = (np.where(under, cell_tops[None, :], 0.0).sum(axis=1)
                 / np.maximum(under.sum(axis=1), 1))
-        carried = under & (cell_tops[None, :] >= highest[:, None] - TILT_TOLERANCE_M)
-        tilts = _tilts(under, carried, offsets @ axis_x, offsets @ axis_y, heights.cell_m / 2)
-        on_estimate = np.any(carried & estimated.ravel()[None, :], axis=1)
+        tilts = _tilts(under, cell_tops, highest, offsets @ axis_x, offsets @ axis_y,
+                       heights.cell_m / 2)
         # Bottom-left fill: from the -x wall, then the -y wall, so the floor left free stays
         # in one piece for the large objects that come later.
         # A turn of the cup (it costs time) only for a lower or flatter support.
@@ -130,9 +115,8 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
                              inner_size_m[1] / 2 - (np.abs(spots[:, 1]) + reach_y))
         spills = (highest > floor_z + ON_PILE_M) & (highest + height_m > unseen_z_m) & (
             to_wall < high_wall_margin_m - 1e-9)
-        cost_z = highest + TILT_COST_M * tilts + ESTIMATE_COST_M * on_estimate + \
-            SPILL_COST_M * spills
-        keys = np.stack([np.round(cost_z / SUPPORT_ROUND_M),
+        keys = np.stack([tilts.astype(float), spills.astype(float),
+                         np.round(highest / SUPPORT_ROUND_M),
                          np.round((highest - mean) / SUPPORT_ROUND_M),
                          np.full(len(spots), round(abs(turn), 3)),
                          np.round((spots[:, 0] - reach_x + half_l) / FILL_ROUND_M),
@@ -147,13 +131,14 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
     return best
 
 
-def _tilts(under, carried, along_x, along_y, half_cell_m: float) -> np.ndarray:
+def _tilts(under, cell_tops, highest, along_x, along_y, half_cell_m: float) -> np.ndarray:
     """Per spot: the footprint would not rest level on what carries it. The cells under it
-    within TILT_TOLERANCE_M of the highest carry it (``carried``); it tilts unless they are at
-    least MIN_CARRIED_SHARE of its cells and found on every side of its centre (in each quadrant of
+    within TILT_TOLERANCE_M of the highest carry it; it tilts unless they are at least
+    MIN_CARRIED_SHARE of its cells and found on every side of its centre (in each quadrant of
     its own axes; a cell astride an axis counts on both sides, ``ASTRIDE``): over a can under
     one corner, a shoe box rests on the can and the pile beside it, askew, and what is set on
     it next rolls off."""
+    carried = under & (cell_tops[None, :] >= highest[:, None] - TILT_TOLERANCE_M)
     share = carried.sum(axis=1) / np.maximum(under.sum(axis=1), 1)
     sides = True
     for sign_x in (1.0, -1.0):
@@ -197,13 +182,11 @@ def _cell_centres_bin(heights: HeightGrid) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m):
+def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m) -> np.ndarray:
     """The grid's tops (unseen cells at ``unseen_z_m``), raised under the footprint of every
-    object let go since the look (the cells it touches) to its top; and the cells whose top is
-    not measured (unseen, or raised so)."""
+    object let go since the look (the cells it touches) to its top."""
     tops = np.where(np.isfinite(heights.top_z_m), heights.top_z_m, unseen_z_m)
     cells = cells_bin.reshape(*tops.shape, 2)
-    estimated = ~np.isfinite(heights.top_z_m)
     for placed in let_go:
         at = to_bin @ (np.asarray(placed.xy_world, dtype=float) - centre)
         axis_x = to_bin @ np.asarray(placed.x_axis_world, dtype=float)[:2]
@@ -213,6 +196,5 @@ def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m):
         grow = heights.cell_m / 2
         under = ((np.abs(offsets @ axis_x) <= placed.footprint_m[0] / 2 + grow)
                  & (np.abs(offsets @ axis_y) <= placed.footprint_m[1] / 2 + grow))
-        estimated |= under & (placed.top_z_m >= tops)
         tops = np.where(under, np.maximum(tops, placed.top_z_m), tops)
-    return tops, estimated
+    return tops

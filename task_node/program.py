@@ -64,8 +64,6 @@ OUT_OF_REACH = "IK did not converge"  # ... and where IK found no pose on it (a 
 # and a pile higher than seen by more than this is hit at up to 1 m/s, which sent lying cans
 # out of the bin (4 cm: a drop that keeps them in).
 PILE_CLEARANCE_M = 0.04
-RECHOOSE_AT_SHARE = 0.5  # async: the spot chosen again this far through the transfer, if the
-RECHOOSE_MOVED_M = 0.01  # look after the last placement is in; kept unless it moved this much
 PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement,
 PLACED_MIN_RISE_M = 0.01  # ... or the pile where it was let go must rise this much
 ALREADY_THERE_RAD = 1e-3  # a start this close to above_source needs no move there (a restart)
@@ -218,7 +216,6 @@ class BinTransferProgram:
         self._placement_pending = None  # (record, detection key) of the last placement
         self._target_occupied_px: int | None = None
         self._target_heights = None  # HeightGrid of the target bin, from its last look
-        self._target_looks = 0  # how many of those looks have come in
         self._placed_at = None  # (xy, radius) of the last placement
         self._target_look_due = None  # (record, spot, radius): a look not asked for yet
 
@@ -581,15 +578,8 @@ class BinTransferProgram:
             self._enter(Phase.TRANSFER, record)
             sense_at = io.now_s() + settings.sense_after_fraction * transfer.duration_s
             if settings.mode == "async":
-                again = []
-                self._execute_and_sense(
-                    transfer, "transfer", record, sense_at, functools.partial(
-                        self._choose_spot_again, record, named, box, footprint, spot, held,
-                        pace, again),
-                    io.now_s() + RECHOOSE_AT_SHARE * transfer.duration_s)
+                self._execute_and_sense(transfer, "transfer", record, sense_at)
                 detection_key = self._pending_detection
-                if again:
-                    spot, place_keys = again[0]
             else:
                 self._execute(transfer, "transfer", record)
             # The next pick's approach from over this slot: async, asked for as soon as the
@@ -861,7 +851,6 @@ class BinTransferProgram:
         self._target_occupied_px = seen.occupied_px
         if seen.heights is not None:
             self._target_heights = seen.heights
-            self._target_looks += 1
             record.target_heights = seen.heights.encode()
             # This look came after that placement and every one before it: they are in it.
             self._unseen_placements = [u for u in self._unseen_placements
@@ -879,15 +868,10 @@ class BinTransferProgram:
             "it was let go")
 
     # --- overlap ----------------------------------------------------------------------------
-    def _execute_and_sense(self, plan, label, record, sense_at_s: float, meanwhile=None,
-                           meanwhile_at_s: float = 0.0) -> None:
-        """Run ``plan``; once the arm is ``sense_after_fraction`` through it, ask the cameras
-        (and at ``meanwhile_at_s``, if it is sooner, call ``meanwhile``)."""
+    def _execute_and_sense(self, plan, label, record, sense_at_s: float) -> None:
+        """Run ``plan``; once the arm is ``sense_after_fraction`` through it, ask the cameras."""
         started = self.io.now_s()
         self.io.start(plan)
-        if meanwhile is not None and meanwhile_at_s <= sense_at_s:
-            self.io.wait_until(meanwhile_at_s)
-            meanwhile()
         self.io.wait_until(sense_at_s)
         self._pending_detection = self._sense(self.io.now_s())
         self.io.wait_arrival(plan)
@@ -977,31 +961,6 @@ class BinTransferProgram:
             "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
             else "unmeasured")
 
-    def _choose_spot_again(self, record, named, box, footprint, spot: PlaceChoice, held: str,
-                           pace: str, again: list) -> None:
-        """During the transfer: the spot was chosen before the target camera's look after the
-        last placement (the object let go then counted at the top it was held to have), so
-        once that look is in (not waited for), it is chosen again over the same slot; where it
-        moved (by RECHOOSE_MOVED_M, in place or support, or turned), the lowerings there are
-        asked for and (spot, lowering keys) appended to ``again``. A box held askew falls over
-        when let go, and what was set on the top it was thought to have dropped from there."""
-        looks = self._target_looks
-        self._check_placement(wait=False)
-        if self._target_looks == looks or self._target_heights is None:
-            return
-        new = self._place_spot({spot.slot: named[spot.slot]}, box, footprint)
-        old_z = self.settings.target_rim_z_m if spot.support_z_m is None else spot.support_z_m
-        new_z = self.settings.target_rim_z_m if new.support_z_m is None else new.support_z_m
-        if (float(np.linalg.norm(new.xy_world - spot.xy_world)) < RECHOOSE_MOVED_M
-                and abs(new_z - old_z) < RECHOOSE_MOVED_M
-                and abs(new.turn_rad - spot.turn_rad) < 1e-3):
-            return
-        again.append((new, self._request_lowerings(new, named, held, box[2], pace)))
-        record.place_spot = "{}; chosen again after the last look: {:+.3f} {:+.3f} turn " \
-            "{:+.0f} deg support {}".format(
-                record.place_spot, *new.xy_world, math.degrees(new.turn_rad),
-                "unknown" if new.support_z_m is None else f"{new.support_z_m:.3f}")
-
     def _place_spot(self, named, box, footprint=None) -> PlaceChoice:
         """Where the object held in ``box`` (extents in tool axes; ``footprint`` its outline:
         length, width, yaw from the tool's x; None: the box's) goes: task_node.placement's
@@ -1030,16 +989,6 @@ class BinTransferProgram:
         from above the source bin), the lowerings there (to its position, the object's bottom
         just above the pile; in case that is refused, just above the rim; and then straight
         down over the slot) and the return (planner keys)."""
-        transfer_key = self._request_transfer(
-            above_source if transfer_from is None else transfer_from, spot, named, pace)
-        place_keys = self._request_lowerings(spot, named, held, height_m, pace)
-        return_key = self.io.plan_joint(named[spot.slot], above_source, "start=planned")
-        return transfer_key, place_keys, return_key
-
-    def _request_lowerings(self, spot: PlaceChoice, named, held, height_m, pace: str) -> list:
-        """The lowerings over ``spot``'s slot (planner keys): to its position, the object's
-        bottom just above the pile; in case that is refused, just above the rim; and then
-        straight down over the slot."""
         io, settings = self.io, self.settings
         over_slot = io.tool_pose(named[spot.slot])
         rim_bottom_z = settings.target_rim_z_m + settings.place_clearance_m
@@ -1060,7 +1009,10 @@ class BinTransferProgram:
             low[2, 3] = min(over_slot[2, 3], bottom_z + height_m)
             place_keys.append(io.plan_cartesian(named[spot.slot], [low],
                                                 f"held={held};start=planned{pace}"))
-        return place_keys
+        transfer_key = self._request_transfer(
+            above_source if transfer_from is None else transfer_from, spot, named, pace)
+        return_key = io.plan_joint(named[spot.slot], above_source, "start=planned")
+        return transfer_key, place_keys, return_key
 
     def _request_transfer(self, start_q, spot: PlaceChoice, named, pace: str = ""):
         return self.io.plan_joint(start_q, named[spot.slot],

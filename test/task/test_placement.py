@@ -98,35 +98,6 @@ def test_a_spot_where_the_object_would_rest_askew_on_a_can_is_not_taken_while_a_
     assert choice.support_z_m == pytest.approx(0.06)
 
 
-def test_a_level_spot_far_higher_than_a_tilted_one_is_not_taken_and_an_unmeasured_top_costs():
-    """Resting askew is a cost (TILT_COST_M), not a rule before all others: a jar was sent onto
-    the one level top left, far above the tilted spots, and rolled off."""
-    from task_node.placement import ESTIMATE_COST_M, TILT_COST_M
-
-    top = np.repeat(0.10 + 0.02 * np.arange(10)[:, None], 8, axis=1)  # a slope: all tilts
-    top[7:10, 5:8] = 0.40  # one level top, far higher
-    heights = grid(top, centre=(0.0, 0.0))
-    slots = {"above_target": tool_over(0.0, 0.0)}
-    tilted = choose(heights, (0.08, 0.08), slots).support_z_m
-    assert tilted < 0.40 - TILT_COST_M, "on the slope, not on the level top far higher"
-    top[7:10, 5:8] = tilted + TILT_COST_M - 0.02  # level, and higher by less than the cost
-    choice = choose(grid(top, centre=(0.0, 0.0)), (0.08, 0.08), slots)
-    assert choice.support_z_m == pytest.approx(tilted + TILT_COST_M - 0.02), "level wins"
-    # Two level tops equally high: the one measured, not the one let go since the look.
-    top = np.full((10, 8), FLOOR_M)
-    top[0:4, :] = 0.10  # seen, at the -x end; the rest of the floor is covered by ...
-    heights = grid(top, centre=(0.0, 0.0))
-
-    def let_go(top_z_m):  # ... a box let go since the look, its top as it was held
-        return [LetGo(1, np.array([0.08, 0.0]), np.array([1.0, 0.0]), (0.24, 0.32), top_z_m)]
-    choice = choose(heights, (0.08, 0.08), slots, let_go(0.10))
-    assert choice.support_z_m == pytest.approx(0.10)
-    assert in_bin(choice, heights)[0] < -0.04, "on the measured top"
-    # ... unless the let-go top is lower by more than that cost.
-    choice = choose(heights, (0.08, 0.08), slots, let_go(0.10 - ESTIMATE_COST_M - 0.02))
-    assert in_bin(choice, heights)[0] > -0.04
-
-
 def test_the_footprint_turns_with_the_tool():
     top = np.full((10, 8), 0.12)
     top[:, 3:5] = FLOOR_M  # a free trench 8 cm wide along the bin's x
