@@ -766,7 +766,7 @@ class BinTransferProgram:
             self._rise_out(above_source, over, record, "rise, holding")
         if float(np.max(np.abs(io.current_q() - above_source))) > ALREADY_THERE_RAD:
             # Killed between the lift and the transfer, the arm is there already: a move of
-            # no length has no timing (toppra refuses it), and the run failed on it (CI).
+            # no length has no timing (toppra refuses it), and a run failed on it (suite).
             self._execute_replanning(
                 None, lambda: io.plan_joint(io.current_q(), above_source,
                                             "held=envelope;start=planned"),
