@@ -344,7 +344,7 @@ class BinTransferProgram:
         self._enter(Phase.STARTING, first)
         if io.vacuum():  # started again while the arm holds an object (a task node crash)
             self._put_back_held(above_source, first)
-        elif float(np.max(np.abs(io.current_q() - above_source))) > ALREADY_THERE_RAD:
+        elif not self._already_at(above_source):
             # From where the arm stands (the driver checks it is still there when it runs).
             self._execute_replanning(
                 None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
@@ -735,6 +735,11 @@ class BinTransferProgram:
             record.note = f"no push could be planned: {plan.reason}"
         self._close(record)
 
+    def _already_at(self, q: np.ndarray) -> bool:
+        """The arm stands within ALREADY_THERE_RAD of ``q``: a move there would have no length,
+        and toppra has no timing for one."""
+        return float(np.max(np.abs(self.io.current_q() - q))) <= ALREADY_THERE_RAD
+
     def _put_back_held(self, above_source, record: PickRecord) -> None:
         """The arm holds an object nobody here picked (the task node that did was restarted):
         carry it over the source bin, lower it until it rests on the pile there, let go, and
@@ -764,9 +769,9 @@ class BinTransferProgram:
             # Where the wrist cannot rise straight, on the diagonal to above the source bin, as
             # a pick's lift goes.
             self._rise_out(above_source, over, record, "rise, holding")
-        if float(np.max(np.abs(io.current_q() - above_source))) > ALREADY_THERE_RAD:
-            # Killed between the lift and the transfer, the arm is there already: a move of
-            # no length has no timing (toppra refuses it), and a run failed on it (suite).
+        if not self._already_at(above_source):
+            # Killed between the lift and the transfer, the arm may be there already (a run
+            # in a suite failed asking for that move).
             self._execute_replanning(
                 None, lambda: io.plan_joint(io.current_q(), above_source,
                                             "held=envelope;start=planned"),

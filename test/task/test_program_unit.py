@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from task_node.grasp import toward_vertical, turned_about_z
+from task_node.grasp import along_tool_z, toward_vertical, turned_about_z
 from task_node.program import (
     BinTransferProgram,
     ExecutionFailed,
@@ -593,7 +593,6 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
     assert not descend.failed and len(io.asked) == 1
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
-    from task_node.grasp import along_tool_z
     unpressed = along_tool_z(again["contact"], -settings.press_m)
     np.testing.assert_allclose(unpressed[:3, 3], face[:3, 3])  # the same point
     # A collision of the arm's own links: nothing more to try.
