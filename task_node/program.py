@@ -306,6 +306,15 @@ class BinTransferProgram:
                     raise
                 plan = None
 
+    def _retreat(self, lift, lift_path, record: PickRecord) -> None:
+        """Out of the bin without a seal, along the lift (the suction is off). Like the lift, a
+        retreat the driver refused or that did not end in time is planned again from where the
+        arm rests: the cup pressed on a face that gave way had crept 0.039 rad on joint 4 after
+        the lift was planned, the retreat did not reach its goal in time, and the run failed
+        (soak, seed 1009)."""
+        self._execute_replanning(lift, lambda: self.io.plan_cartesian(
+            self.io.current_q(), lift_path, "start=planned"), "retreat", record)
+
     def _onto(self, named_q, ran, options: str, label: str, record: PickRecord) -> None:
         """After ``ran``, a straight tool line to the pose of the named configuration
         ``named_q``: where the redundant arm ended it in another posture (a lift or raise
@@ -541,7 +550,7 @@ class BinTransferProgram:
                 self._enter(Phase.RETREAT, record)
                 io.set_suction(False)
                 if not lift.failed:
-                    self._execute(lift, "retreat", record)
+                    self._retreat(lift, lift_path, record)
                 record.result = "no_seal"
                 self.failed_attempts += 1
                 attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1

@@ -77,6 +77,21 @@ def test_retries_are_bounded_and_the_failure_is_raised():
     assert len(io.executed) == 3
 
 
+def test_a_retreat_without_a_seal_that_fails_is_planned_again_from_where_the_arm_rests():
+    class RetreatIo(FakeIo):
+        def current_q(self):
+            return np.zeros(7)
+
+        def plan_cartesian(self, start, poses, options):
+            assert options == "start=planned" and poses == ["up"]
+            return self.replan()
+
+    io = RetreatIo({"lift": ["refused"], "replan1": ["ok"]})
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    program(io)._retreat(FakePlan("lift"), ["up"], record)
+    assert io.executed == ["lift:refused", "replan1:ok"] and io.rests == 1
+
+
 def test_a_plan_refused_by_the_planner_is_asked_for_again_from_rest():
     io = FakeIo({"replan2": ["ok"]}, unplannable=("replan1",))
     record = type("R", (), {"waits": [], "ideal_s": 0.0})()
