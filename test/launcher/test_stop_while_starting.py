@@ -14,7 +14,25 @@ import pytest
 
 from cell_launcher.processes import REPO_ROOT, node_command, node_environment
 
-STOP_AFTER_S = 0.3  # well inside the 1.5-3 s each node spends importing on this machine
+IMPORTING_MARK = "_multiarray_umath"  # numpy's core: every node module imports it first
+WAIT_FOR_IMPORTS_S = 10.0
+
+
+def wait_until_importing(pid: int) -> None:
+    """Until the process has numpy's core mapped: node_entry has installed its handler (it
+    does before it imports the node's module) and the node's own imports are under way. A
+    fixed 0.3 s after the start was past the imports of task_node now and then (0.35-0.55 s
+    in all on this machine): the Ctrl-C then came while the node was being made."""
+    deadline = time.monotonic() + WAIT_FOR_IMPORTS_S
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/maps") as maps:
+                if IMPORTING_MARK in maps.read():
+                    return
+        except FileNotFoundError:
+            break
+        time.sleep(0.002)
+    pytest.fail(f"process {pid} did not start importing numpy within {WAIT_FOR_IMPORTS_S} s")
 
 
 @pytest.mark.parametrize("node", ["sim_bridge_node", "perception_node", "planner_node",
@@ -24,7 +42,7 @@ def test_ctrl_c_during_imports_exits_cleanly(domain_id, node):
                                env=node_environment(domain_id), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        time.sleep(STOP_AFTER_S)
+        wait_until_importing(process.pid)
         process.send_signal(signal.SIGINT)
         output, _ = process.communicate(timeout=10.0)
     finally:
