@@ -309,9 +309,8 @@ class BinTransferProgram:
     def _retreat(self, lift, lift_path, record: PickRecord) -> None:
         """Out of the bin without a seal, along the lift (the suction is off). Like the lift, a
         retreat the driver refused or that did not end in time is planned again from where the
-        arm rests: the cup pressed on a face that gave way had crept 0.039 rad on joint 4 after
-        the lift was planned, the retreat did not reach its goal in time, and the run failed
-        (soak, seed 1009)."""
+        arm rests: a cup stopped 0.039 rad (joint 4) short of the contact the lift was planned
+        from, the driver refused that start, and the run failed (soak, seed 1009)."""
         self._execute_replanning(lift, lambda: self.io.plan_cartesian(
             self.io.current_q(), lift_path, "start=planned"), "retreat", record)
 

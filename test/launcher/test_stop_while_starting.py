@@ -30,7 +30,7 @@ def wait_until_importing(pid: int) -> None:
                 if IMPORTING_MARK in maps.read():
                     return
         except FileNotFoundError:
-            break
+            return  # it has ended already: its output says why
         time.sleep(0.002)
     pytest.fail(f"process {pid} did not start importing numpy within {WAIT_FOR_IMPORTS_S} s")
 
