@@ -165,6 +165,7 @@ def main(argv=None) -> int:
                 while attempts < args.picks:
                     result = run_scene(cell, seed, "async", len(runs) + 1,
                                        60.0 + args.time_limit / max(args.rtf, 0.5), alive)
+                    result["rss_kb"] = memory()  # the curve, not just its ends
                     runs.append(result)
                     before = attempts
                     attempts += result["attempts"]
@@ -200,7 +201,7 @@ def main(argv=None) -> int:
         **figures,
         "runs": [{k: r[k] for k in ("seed", "objects_total", "objects_transferred",
                                     "objects_lost", "attempts", "failed_attempts",
-                                    "picks_per_hour", "stop_reason")} for r in runs],
+                                    "picks_per_hour", "stop_reason", "rss_kb")} for r in runs],
     }
     console.print_json(json.dumps({k: v for k, v in report.items() if k != "runs"}))
     if args.json:

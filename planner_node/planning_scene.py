@@ -40,6 +40,10 @@ TOUCH_TOLERANCE_M = 0.001
 # ... if it was no deeper than this there: deeper, the held body's shape is wrong (a catalogue
 # cylinder reaching through the floor), not the object's pose a few mm off [m]
 TOUCH_MAX_DEPTH_M = 0.01
+# Held bodies of different shapes kept before the world is built again (each ~3.3 kB in the
+# client; a rebuild takes ~18 ms; a pick makes a few new shapes)
+MAX_HELD_SHAPES = 256
+PARKED_XYZ_M = (0.0, 0.0, 5.0)  # where held bodies wait while another one is attached
 
 
 @dataclass(frozen=True)
@@ -111,9 +115,8 @@ class PlanningScene:
         self.padding_m = padding_m
         self.kinematics = ArmKinematics(self.arm)
         self.client = BulletClient(connection_mode=pybullet.DIRECT)
-        bodies = load_arm(self.client, self.arm)
-        self._arm_id = bodies.body_id
-        self._joint_indices = bodies.joint_indices
+        self.bin_poses = dict(bin_poses or {n: b.nominal for n, b in cell.bins.items()})
+        self._build_world()
         limits = np.array(joint_position_limits(self.arm))
         self.lower_rad, self.upper_rad = limits[:, 0], limits[:, 1]
         self._link_names = {BASE_LINK: self.arm.base_link}
@@ -123,15 +126,24 @@ class PlanningScene:
         by_name = link_index_by_name(self.client, self._arm_id)
         self._tool_links = {by_name[tool_links["extrusion"]], by_name[tool_links["cup"]],
                             by_name[tool_links["tool"]]}
-        self._obstacles = {"table": create_table(self.client, cell.table)}
-        self.bin_poses = dict(bin_poses or {n: b.nominal for n, b in cell.bins.items()})
-        for name, pose in self.bin_poses.items():
-            description = cell.bins[name]
-            self._obstacles[f"{name}_bin"] = create_bin(
-                self.client, pose, description.wall_thickness_m, description.floor_thickness_m)
         self.attached: AttachedBody | None = None
         self._attached_id: int | None = None
+        self.world_builds = 1  # how often the world was built (rebuilt: ``attach``)
         self._self_pairs = self._checked_self_pairs()
+
+    def _build_world(self) -> None:
+        """The arm, the table and the bins, in an empty client; no held body yet."""
+        bodies = load_arm(self.client, self.arm)
+        self._arm_id = bodies.body_id
+        self._joint_indices = bodies.joint_indices
+        self._obstacles = {"table": create_table(self.client, self.cell.table)}
+        for name, pose in self.bin_poses.items():
+            description = self.cell.bins[name]
+            self._obstacles[f"{name}_bin"] = create_bin(
+                self.client, pose, description.wall_thickness_m, description.floor_thickness_m)
+        # Held bodies by shape, parked out of the way while not attached: PyBullet frees a
+        # collision shape only on resetSimulation, never on removeBody (bullet3 #2086, #3319).
+        self._held_bodies: dict[tuple, int] = {}
 
     def close(self) -> None:
         self.client.disconnect()
@@ -156,21 +168,31 @@ class PlanningScene:
             self.client.resetBasePositionAndOrientation(self._attached_id, xyz, quat)
 
     def attach(self, body: AttachedBody | None) -> None:
-        """Hang ``body`` from the tool (None: nothing held). Cheap when it is unchanged."""
+        """Hang ``body`` from the tool (None: nothing held). Cheap when it is unchanged, or
+        when a body of its shape was held since the world was last built."""
         if body == self.attached:
             return
-        if self._attached_id is not None:
-            self.client.removeBody(self._attached_id)
-            self._attached_id = None
-        self.attached = body
-        if body is not None and body.box_m is not None:
-            half = [v / 2 for v in body.box_m]
-            shape = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
-            self._attached_id = self.client.createMultiBody(0.0, shape, -1, (0, 0, 5.0))
-        elif body is not None:
-            shape = self.client.createCollisionShape(pybullet.GEOM_CYLINDER,
-                                                     radius=body.radius_m, height=body.length_m)
-            self._attached_id = self.client.createMultiBody(0.0, shape, -1, (0, 0, 5.0))
+        self.attached, self._attached_id = body, None
+        if body is None:
+            return
+        shape = ("box", body.box_m) if body.box_m is not None else (
+            "cylinder", body.radius_m, body.length_m)
+        if shape not in self._held_bodies:
+            if len(self._held_bodies) >= MAX_HELD_SHAPES:
+                # Every new shape stays in the client until it is reset: without this the
+                # planner kept 3.3 kB a shape, and grew 15 % over a 1000-pick soak.
+                self.client.resetSimulation()
+                self._build_world()
+                self.world_builds += 1
+            if body.box_m is not None:
+                collision = self.client.createCollisionShape(
+                    pybullet.GEOM_BOX, halfExtents=[v / 2 for v in body.box_m])
+            else:
+                collision = self.client.createCollisionShape(
+                    pybullet.GEOM_CYLINDER, radius=body.radius_m, height=body.length_m)
+            self._held_bodies[shape] = self.client.createMultiBody(0.0, collision, -1,
+                                                                   PARKED_XYZ_M)
+        self._attached_id = self._held_bodies[shape]
 
     # --- queries ------------------------------------------------------------------------------
     def _checked_self_pairs(self) -> list[tuple[int, int]]:

@@ -507,3 +507,43 @@ def test_bin_poses_read_back_from_perceptions_markers(cell):
         np.testing.assert_allclose(parsed[name].inner_size_m, pose.inner_size_m, atol=6e-4)
     markers[0].text = "elsewhere rim_points=1"
     assert set(bin_poses_from_markers(markers, cell)) == {"target"}
+
+
+def test_held_bodies_are_reused_by_shape_and_the_world_is_rebuilt_past_the_bound(cell):
+    """PyBullet never frees a collision shape on removeBody: a body per attach grew the
+    planner 3.3 kB each time (15 % over a 1000-pick soak). A shape held before is reused, and
+    past MAX_HELD_SHAPES new shapes the client is reset and the world built again, after
+    which the same queries give the same answers."""
+    from planner_node.planning_scene import MAX_HELD_SHAPES, AttachedBody
+
+    scene = PlanningScene(cell)
+    try:
+        home = np.array(cell.arm.home_positions_rad)
+        tool_z_m = scene.kinematics.tool_pose_world(home)[2, 3]
+        reaching = AttachedBody.box("to the table", 0.05, 0.05, tool_z_m + 0.05)
+        short = AttachedBody("short", 0.02, 0.02)
+
+        def held_hits():
+            return sorted(c.body_b for c in scene.collisions(home, 0.0)
+                          if c.body_a.startswith("held"))
+
+        scene.attach(reaching)
+        assert held_hits() == ["table"]
+        scene.attach(short)
+        assert held_hits() == []
+        bodies = scene.client.getNumBodies()
+        for _ in range(3):  # the same shapes again: nothing new in the client
+            scene.attach(reaching)
+            scene.attach(short)
+        assert scene.client.getNumBodies() == bodies and scene.world_builds == 1
+        for k in range(MAX_HELD_SHAPES):
+            scene.attach(AttachedBody.box("small", 0.02, 0.02, 0.02 + 0.0001 * k))
+        assert scene.world_builds == 2
+        assert scene.client.getNumBodies() < bodies + MAX_HELD_SHAPES
+        scene.attach(reaching)
+        assert held_hits() == ["table"]
+        scene.attach(None)
+        assert held_hits() == [] and not scene.is_valid(home + 10.0)
+        assert scene.is_valid(home) == (not scene.collisions(home))
+    finally:
+        scene.close()
