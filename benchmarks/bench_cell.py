@@ -28,6 +28,12 @@ from cell_launcher.processes import REPO_ROOT, NodeProcesses
 from cell_launcher.timeline import write_timeline
 
 SERVICE_DEADLINE_S = 30.0
+# A request that is safe to send again (setting a parameter) is sent again after this long
+# without an answer: just after start-up a server can answer before its response writer has
+# matched our reader, and the answer is lost ("failed to send response (timeout)"; the soak at
+# fb0f0a4 stopped there, on its first call).
+IDEMPOTENT_DEADLINE_S = 5.0
+IDEMPOTENT_ATTEMPTS = 6
 MEANS = ("picks_per_hour", "success_rate", "mean_picks_per_hour", "idle_fraction",
          "mean_cycle_s", "ideal_cycle_s", "real_time_factor")  # averaged over runs per mode
 FIGURES = ("objects_total", "objects_transferred", "objects_lost", "attempts",
@@ -128,11 +134,24 @@ class CellClient:
                 alive()
         raise BenchError(f"no {what} within {timeout_s:.0f} s")
 
-    def call(self, client, request, what: str):
+    def call(self, client, request, what: str, idempotent: bool = False):
+        """The answer to ``request``. An idempotent one is sent again, up to
+        IDEMPOTENT_ATTEMPTS times, when no answer came within IDEMPOTENT_DEADLINE_S; any
+        other is sent once (a reset or a start sent twice would do twice)."""
         self.spin_until(lambda: client.service_is_ready(), SERVICE_DEADLINE_S, f"{what} service")
-        future = client.call_async(request)
-        self.spin_until(future.done, SERVICE_DEADLINE_S, f"answer from {what}")
-        return future.result()
+        attempts, deadline_s = (IDEMPOTENT_ATTEMPTS, IDEMPOTENT_DEADLINE_S) if idempotent \
+            else (1, SERVICE_DEADLINE_S)
+        for attempt in range(1, attempts + 1):
+            future = client.call_async(request)
+            try:
+                self.spin_until(future.done, deadline_s, f"answer from {what}")
+                return future.result()
+            except BenchError:
+                client.remove_pending_request(future)  # a late answer is not kept
+                if attempt == attempts:
+                    raise BenchError(f"no answer from {what} to {attempts} requests, "
+                                     f"{deadline_s:.0f} s each") from None
+        raise AssertionError("unreachable")
 
     def set_parameter(self, node_name: str, name: str, value) -> None:
         from rcl_interfaces.srv import SetParameters
@@ -142,8 +161,8 @@ class CellClient:
             parameters=[Parameter(name, value=value).to_parameter_msg()]
         )
         result = self.call(
-            self.parameter_clients[node_name], request, f"{node_name} set_parameters"
-        ).results[0]
+            self.parameter_clients[node_name], request, f"{node_name} set_parameters",
+            idempotent=True).results[0]
         if not result.successful:
             raise BenchError(f"{node_name} refused {name}={value!r}: {result.reason}")
 
