@@ -30,6 +30,7 @@ from perception_node.segmentation import SegmentationSettings, inside_bin, segme
 MAX_FACE_TILT_DEG = 45.0  # the cup seals within 15 deg; the arm tilts the rest (planner decides)
 Z_TIE_M = 0.01  # faces within this height count as equally high
 NEIGHBOUR_RADIUS_M = 0.08
+ABOVE_RIM_MARGIN_M = 0.01  # a face a cup radius and this much above the rim is clear of walls
 DEFAULT_SEGMENTATION = SegmentationSettings()
 DEFAULT_FITTING = FitSettings()
 NEAR_BIN = SegmentationSettings(wall_margin_m=-0.03, floor_margin_m=-0.03)
@@ -227,10 +228,15 @@ def _unreachable(cell: CellDescription, estimate: BinEstimate, fit: ObjectFit) -
     if not inner <= radius <= outer:
         return f"outside the reachable annulus ({radius:.2f} m from the base)"
     local = transform_points(invert(estimate.pose.matrix), centre[None])[0]
-    length, width, _ = estimate.pose.inner_size_m
+    length, width, depth = estimate.pose.inner_size_m
     clearance = min(length / 2 - abs(local[0]), width / 2 - abs(local[1]))
     tool = cell.arm.end_effector
-    if clearance < tool.cup_radius_m + 0.005:
+    rim_z_m = cell.bins[estimate.name].floor_thickness_m + depth
+    # A face this high above the rim is reached without the tool going below it: the walls
+    # are no obstacle (a tea box lying across a jar and the wall's top at seed 10, never
+    # picked for being by the wall, fell out when the jar was lifted).
+    above_rim = fit.face.mean_z_m > rim_z_m + tool.cup_radius_m + ABOVE_RIM_MARGIN_M
+    if clearance < tool.cup_radius_m + 0.005 and not above_rim:
         return f"face centre {1000 * clearance:.0f} mm from a wall"
     return ""
 

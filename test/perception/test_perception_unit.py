@@ -367,3 +367,33 @@ def test_icp_may_not_move_a_measured_face_centre_beyond_the_slack(cell):
     np.testing.assert_allclose(pinned[:3, 3] - pose[:3, 3], [PIN_SLACK_M, 0.006, 0.001],
                                atol=1e-9)
     assert pin_to_measured(pulled, jar, 2, rect, rect.centre_world, []) is pulled
+
+
+def test_a_face_by_a_wall_is_picked_above_the_rim_and_refused_below_it(cell, bin_pose):
+    """The wall rule keeps the cup off the walls on the way down. A face well above the rim
+    is reached without going near them: at seed 10 a tea box lying on a wall's top, never
+    picked for being 20 mm from it, fell out of the bin when the jar under it was lifted."""
+    soap, shoe = cell.objects["soap_bar"], cell.objects["shoe_box"]
+    z0 = floor_z(cell)
+    length, width, height = bin_pose.inner_size_m
+    camera = cell.cameras[CAMERA]
+    # A soap bar standing on its long narrow side against the +x wall: its 35 mm wide face
+    # centre 18.5 mm from the wall, on the floor or carried above the rim by a shoe box.
+    by_wall_x = length / 2 - 0.0185
+    on_side = (0, np.pi / 2, bin_pose.yaw_rad)
+    for above_rim in (True, False):
+        bottom_z = z0 + height + 0.01 if above_rim else z0
+        objects = [object_box(soap, in_bin(bin_pose, by_wall_x, 0.0, bottom_z + 0.045),
+                              on_side)]
+        if above_rim:  # the shoe box on its 15 cm side, its top 1 cm above the rim
+            objects.append(object_box(shoe, in_bin(bin_pose, length / 2 - 0.13, 0.0,
+                                                   z0 + height - 0.065),
+                                      (np.pi / 2, 0, bin_pose.yaw_rad)))
+        rgb, depth = scene(cell, bin_pose, objects, noise_m=0.001)
+        detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+        picked = [p.fit.model.name for p in detection.picks]
+        refused = [r for r in detection.rejected if r.startswith("soap_bar: face centre")]
+        if above_rim:
+            assert picked[:1] == ["soap_bar"] and not refused, (picked, detection.rejected)
+        else:
+            assert "soap_bar" not in picked and refused, (picked, detection.rejected)
