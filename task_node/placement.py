@@ -17,7 +17,10 @@ the lowest support the pile fills from the floor up instead of growing a heap th
 Before all of these: a spot where the object would not rest level (it would be carried by
 a few cells on one side, a can under the corner of a shoe box) is taken only where no other is
 left (``_tilts``): a shoe box set on a can lay askew, and the jar set on it next rolled off the
-pile. Then: an object set on the pile (not the floor) that will stand above the rim
+pile. A spot carried by what was not seen (cells the camera did not see, objects let go since
+the look, whose tops are as they were held) is not known to be level, and counts as one that
+tilts: a cereal box let go on its end had fallen over, and the jar set on its predicted top
+fell out of the bin. Then: an object set on the pile (not the floor) that will stand above the rim
 goes no nearer a wall than ``high_wall_margin_m`` where any spot allows it (a can and a jar let
 go on a pile above the rim against the -x wall, where the fill starts, rolled off over it). On
 the floor the walls hold it: a tall box stood upright goes against them, not into the middle,
@@ -79,8 +82,8 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
     to_bin = np.array([[c, s], [-s, c]])  # world xy -> bin xy (about the bin's centre)
     centre = np.asarray(heights.center_xy_m, dtype=float)
     cells = _cell_centres_bin(heights)
-    tops = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)
-    cell_tops = tops.ravel()
+    tops, unknown = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)
+    cell_tops, unknown = tops.ravel(), unknown.ravel()
     floor_z = float(np.min(cell_tops))  # the lowest seen: the floor, or the pile's lowest
     half_l, half_w = inner_size_m[0] / 2 - wall_margin_m, inner_size_m[1] / 2 - wall_margin_m
     best, best_key = None, None
@@ -108,6 +111,12 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
                 / np.maximum(under.sum(axis=1), 1))
         tilts = _tilts(under, cell_tops, highest, offsets @ axis_x, offsets @ axis_y,
                        heights.cell_m / 2)
+        # Carried by what was not seen (an object let go since the look, its top as it was
+        # held; a cell the camera did not see): whether it is level is not known. A cereal
+        # box let go standing on its end, taken for a level top 0.525 m up, had fallen over;
+        # the jar set on it fell out of the bin.
+        tilts |= np.any(under & unknown[None, :] & (
+            cell_tops[None, :] >= highest[:, None] - TILT_TOLERANCE_M), axis=1)
         # Bottom-left fill: from the -x wall, then the -y wall, so the floor left free stays
         # in one piece for the large objects that come later.
         # A turn of the cup (it costs time) only for a lower or flatter support.
@@ -182,10 +191,12 @@ def _cell_centres_bin(heights: HeightGrid) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m) -> np.ndarray:
+def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m):
     """The grid's tops (unseen cells at ``unseen_z_m``), raised under the footprint of every
-    object let go since the look (the cells it touches) to its top."""
-    tops = np.where(np.isfinite(heights.top_z_m), heights.top_z_m, unseen_z_m)
+    object let go since the look (the cells it touches) to its top; and which tops are not
+    seen (unseen, or raised so)."""
+    seen = np.where(np.isfinite(heights.top_z_m), heights.top_z_m, unseen_z_m)
+    tops = seen.copy()
     cells = cells_bin.reshape(*tops.shape, 2)
     for placed in let_go:
         at = to_bin @ (np.asarray(placed.xy_world, dtype=float) - centre)
@@ -197,4 +208,4 @@ def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m) -> np.nda
         under = ((np.abs(offsets @ axis_x) <= placed.footprint_m[0] / 2 + grow)
                  & (np.abs(offsets @ axis_y) <= placed.footprint_m[1] / 2 + grow))
         tops = np.where(under, np.maximum(tops, placed.top_z_m), tops)
-    return tops
+    return tops, (tops > seen) | ~np.isfinite(heights.top_z_m)

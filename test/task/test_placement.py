@@ -127,6 +127,24 @@ def test_unseen_cells_count_as_the_rim_and_objects_let_go_since_the_look_as_thei
     assert choose(heights, (0.06, 0.06), slots, let_go).support_z_m == pytest.approx(0.15)
 
 
+def test_an_object_let_go_since_the_look_is_no_level_support_it_is_not_known_to_be():
+    """Seed 3: a cereal box let go on its end made a flat top 0.525 m up in the pile's
+    prediction, where every seen spot would tilt; the jar set on it (it had fallen over) fell
+    out of the bin. What was let go is not known to be level: the lowest spot is taken."""
+    top = np.full((10, 8), FLOOR_M)
+    top[:, :] = np.linspace(0.20, 0.34, 8)[None, :]  # a slope: every seen spot tilts
+    heights = grid(top, centre=(0.0, 0.0))
+    slots = {"above_target": tool_over(0.0, 0.0)}
+    tower = [LetGo(1, np.array([0.1, 0.0]), np.array([1.0, 0.0]), (0.2, 0.32), 0.525)]
+    choice = choose(heights, (0.08, 0.08), slots, tower)
+    assert choice.support_z_m < 0.3, "on the slope's low side, not on the let-go's top"
+    assert in_bin(choice, heights)[0] < 0.0
+    # On a level seen floor beside it, as before.
+    top[:5, :] = FLOOR_M
+    choice = choose(grid(top, centre=(0.0, 0.0)), (0.08, 0.08), slots, tower)
+    assert choice.support_z_m == pytest.approx(FLOOR_M)
+
+
 def test_a_spot_farther_than_the_reach_of_every_slot_is_not_offered():
     top = np.full((10, 8), 0.12)
     top[0, :] = FLOOR_M
