@@ -140,6 +140,47 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
     return best
 
 
+def straight_down_from_z(heights: HeightGrid, let_go: list[LetGo], slot_tool_world: np.ndarray,
+                         choice: PlaceChoice, footprint_m: tuple[float, float], height_m: float,
+                         low_tool_z_m: float, unseen_z_m: float, clearance_m: float,
+                         samples: int = 25) -> float | None:
+    """The tool's height over ``choice`` from which its lowering must go straight down, for
+    the held object (``footprint_m`` along ``choice.x_axis_world``, ``height_m`` below the
+    tool) to pass ``clearance_m`` over the pile on the straight line from the slot's pose
+    ``slot_tool_world`` (the highest top under the footprint, as it is at the spot, at each of
+    ``samples`` points on the line); None where the one line from the slot down to
+    ``low_tool_z_m`` over the spot clears it. The planner does not know the pile: a jar set on
+    the pile was knocked out of the bin by the next object's line down to the floor beside the
+    pile (seeds 5 and 7). At most the slot's height."""
+    if choice.x_axis_world is None:
+        return None
+    c, s = np.cos(heights.yaw_rad), np.sin(heights.yaw_rad)
+    to_bin = np.array([[c, s], [-s, c]])
+    centre = np.asarray(heights.center_xy_m, dtype=float)
+    cells = _cell_centres_bin(heights)
+    tops = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)[0].ravel()
+    axis_x = to_bin @ np.asarray(choice.x_axis_world, dtype=float)[:2]
+    axis_x = axis_x / max(float(np.linalg.norm(axis_x)), 1e-9)
+    axis_y = np.array([-axis_x[1], axis_x[0]])
+    start_bin = to_bin @ (slot_tool_world[:2, 3] - centre)
+    end_bin = to_bin @ (np.asarray(choice.xy_world, dtype=float) - centre)
+    start_z = float(slot_tool_world[2, 3])
+    t = np.linspace(0.0, 1.0, samples)[1:]
+    points = start_bin[None, :] + t[:, None] * (end_bin - start_bin)[None, :]
+    offsets = cells[None, :, :] - points[:, None, :]
+    grow = heights.cell_m / 2
+    under = ((np.abs(offsets @ axis_x) <= footprint_m[0] / 2 + grow)
+             & (np.abs(offsets @ axis_y) <= footprint_m[1] / 2 + grow))
+    highest = np.where(under, tops[None, :], -np.inf).max(axis=1)
+    # The bottom at t on the line to tool height z: (start_z - h) + t (z - start_z), at least
+    # the highest top there plus the clearance.
+    need = start_z + (highest + clearance_m - (start_z - height_m)) / t
+    over_z = float(np.max(need))
+    if over_z <= low_tool_z_m + SUPPORT_ROUND_M:
+        return None
+    return min(over_z + SUPPORT_ROUND_M, start_z)
+
+
 def _tilts(under, cell_tops, highest, along_x, along_y, half_cell_m: float) -> np.ndarray:
     """Per spot: the footprint would not rest level on what carries it. The cells under it
     within TILT_TOLERANCE_M of the highest carry it; it tilts unless they are at least

@@ -43,7 +43,13 @@ from task_node.grasp import (
     toward_vertical,
     turned_about_z,
 )
-from task_node.placement import LetGo, PlaceChoice, choose_place, footprint_axis_world
+from task_node.placement import (
+    LetGo,
+    PlaceChoice,
+    choose_place,
+    footprint_axis_world,
+    straight_down_from_z,
+)
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 PASSES_WITHIN_M = 0.002  # a planned path passes a pose this near it [m]
@@ -530,7 +536,7 @@ class BinTransferProgram:
                 # order, and a lift queued behind the lowerings kept the arm waiting after the
                 # seal (0.19 s a pick); lift and transfer leave them 2 s.
                 transfer_key, place_keys, return_key = self._request_place(
-                    above_source, spot, named, held, box[2], pace)
+                    above_source, spot, named, held, box[2], pace, footprint_m=footprint)
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
             for _, key, _ in near:  # with the held body first, then without it
@@ -562,7 +568,7 @@ class BinTransferProgram:
             if transfer_key is None and settings.mode == "async":  # planned while it lifts
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace,
-                    transfer_from=lift.final_q if raise_m else None)
+                    transfer_from=lift.final_q if raise_m else None, footprint_m=footprint)
             lifted = self._execute_replanning(
                 lift, lambda path=lift_path, pace=pace: io.plan_cartesian(
                     io.current_q(), path, f"start=planned{pace}"), "lift", record)
@@ -574,7 +580,8 @@ class BinTransferProgram:
             if settings.mode != "async":
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace,
-                    transfer_from=lifted.final_q if raise_m else None)
+                    transfer_from=lifted.final_q if raise_m else None,
+                    footprint_m=footprint)
             transfer = self._wait_plan(transfer_key, record, "transfer")
             if transfer.failed and raise_m:  # down onto above the source bin, and from there
                 self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
@@ -997,11 +1004,14 @@ class BinTransferProgram:
         return PlaceChoice(slot, self.io.tool_pose(named[slot])[:2, 3].copy(), None)
 
     def _request_place(self, above_source, spot: PlaceChoice, named, held, height_m,
-                       pace: str = "", transfer_from=None):
+                       pace: str = "", transfer_from=None, footprint_m=None):
         """Transfer to ``spot``'s slot (from ``transfer_from``, where a raised lift ends, else
         from above the source bin), the lowerings there (to its position, the object's bottom
         just above the pile; in case that is refused, just above the rim; and then straight
-        down over the slot) and the return (planner keys)."""
+        down over the slot) and the return (planner keys). To the spot on one line from the
+        slot where that line keeps the held object (``footprint_m``: its outline) clear of the
+        pile, else to over the spot first and straight down from there
+        (placement.straight_down_from_z)."""
         io, settings = self.io, self.settings
         over_slot = io.tool_pose(named[spot.slot])
         rim_bottom_z = settings.target_rim_z_m + settings.place_clearance_m
@@ -1010,17 +1020,28 @@ class BinTransferProgram:
         # let go (then the object bounced off the pile and out of the bin).
         bottom_z = rim_bottom_z if spot.support_z_m is None else \
             spot.support_z_m + PILE_CLEARANCE_M
-        lowerings = [(spot.xy_world, bottom_z, spot.turn_rad)]  # (tool xy, bottom z, turn)
+        # (tool xy, bottom z, turn, at the spot)
+        lowerings = [(spot.xy_world, bottom_z, spot.turn_rad, True)]
         if rim_bottom_z > bottom_z + 0.01:
-            lowerings.append((spot.xy_world, rim_bottom_z, spot.turn_rad))
+            lowerings.append((spot.xy_world, rim_bottom_z, spot.turn_rad, True))
         if np.linalg.norm(spot.xy_world - over_slot[:2, 3]) > 1e-3 or spot.turn_rad:
-            lowerings.append((over_slot[:2, 3], max(bottom_z, rim_bottom_z), 0.0))
+            lowerings.append((over_slot[:2, 3], max(bottom_z, rim_bottom_z), 0.0, False))
         place_keys = []
-        for xy, bottom_z, turn_rad in lowerings:
+        for xy, bottom_z, turn_rad, at_spot in lowerings:
             low = turned_about_z(over_slot, turn_rad)
             low[:2, 3] = xy
             low[2, 3] = min(over_slot[2, 3], bottom_z + height_m)
-            place_keys.append(io.plan_cartesian(named[spot.slot], [low],
+            path = [low]
+            over_z = None if not at_spot or footprint_m is None or \
+                self._target_heights is None else straight_down_from_z(
+                    self._target_heights, self._unseen_placements, over_slot, spot,
+                    footprint_m[:2], height_m, low[2, 3], settings.target_rim_z_m,
+                    PILE_CLEARANCE_M)
+            if over_z is not None:
+                over = low.copy()
+                over[2, 3] = over_z
+                path = [over, low]
+            place_keys.append(io.plan_cartesian(named[spot.slot], path,
                                                 f"held={held};start=planned{pace}"))
         transfer_key = self._request_transfer(
             above_source if transfer_from is None else transfer_from, spot, named, pace)

@@ -248,3 +248,35 @@ def test_a_box_held_askew_has_its_own_outline_as_footprint_not_its_tool_axes_box
     assert abs(footprint_axis_world(tool, yaw)[0]) == pytest.approx(1.0, abs=1e-6)
     x, y, _ = held_box_in_tool(box, tool)
     assert x > 0.28 and y > 0.25  # the box in tool axes: what the planner checks, larger
+
+
+def test_the_lowering_goes_over_the_spot_first_where_its_line_from_the_slot_meets_the_pile():
+    from task_node.placement import PlaceChoice, straight_down_from_z
+
+    top = np.full((10, 8), FLOOR_M)
+    top[3:7, :] = 0.25  # a pile across the middle, between the slot and the spot
+    heights = grid(top, centre=(0.0, 0.0))
+    slot = tool_over(-0.14, 0.0)
+    slot[2, 3] = 0.45
+    spot = PlaceChoice("above_target", np.array([0.15, 0.0]), FLOOR_M, 0.0, np.array([1.0, 0.0]))
+    held_m, low_z = 0.08, FLOOR_M + 0.04 + 0.08
+
+    def over(heights_, let_go=()):
+        return straight_down_from_z(heights_, list(let_go), slot, spot, (0.06, 0.06), held_m,
+                                    low_z, RIM_M, 0.04)
+    over_z = over(heights)
+    assert over_z is not None and low_z < over_z <= 0.45
+    # Its first leg at that height clears the pile: with the footprint still over the pile's
+    # last cells (centres at x 0.06; the footprint touches them up to x 0.11), the bottom is
+    # above it by the clearance.
+    share = (0.10 - (-0.14)) / (0.15 - (-0.14))
+    assert 0.45 - held_m + share * (over_z - 0.45) >= 0.25 + 0.04 - 0.005
+    # No pile on the way: one line.
+    assert over(grid(np.full((10, 8), FLOOR_M), centre=(0.0, 0.0))) is None
+    # A pile higher than the slot can clear: no higher than the slot.
+    top[3:7, :] = 0.60
+    assert over(grid(top, centre=(0.0, 0.0))) == pytest.approx(0.45)
+    # What was let go since the look is on the way too (seeds 5 and 7: a jar just set on the
+    # pile, knocked out of the bin by the next object's line down to the floor beside it).
+    let_go = [LetGo(1, np.array([0.0, 0.0]), np.array([1.0, 0.0]), (0.08, 0.32), 0.3)]
+    assert over(grid(np.full((10, 8), FLOOR_M), centre=(0.0, 0.0)), let_go) >= 0.3 + 0.04

@@ -654,3 +654,45 @@ def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm
     io = VerdictIo(outcome_at_s=1.0)  # no answer by the deadline: nothing more asked
     assert program(io)._lifts_without_held(lifts, ["path"], "", until_s=0.6) == []
     assert io.asked == [] and io.time_s == pytest.approx(0.6)
+
+
+def test_a_lowering_whose_line_from_the_slot_meets_the_pile_goes_over_the_spot_first():
+    from cell_core.height_grid import HeightGrid
+    from task_node.placement import PlaceChoice
+
+    class HighIo(PlanarIo):
+        def __init__(self):
+            super().__init__({})
+            self.paths = []
+
+        def tool_pose(self, q):
+            pose = super().tool_pose(q)
+            pose[2, 3] = 0.45
+            return pose
+
+        def plan_cartesian(self, start, poses, options):
+            self.paths.append([np.asarray(p)[:3, 3].copy() for p in poses])
+            return f"lower{len(self.paths)}"
+
+        def plan_joint(self, start, goal, options):  # the transfer and the return
+            return "joint"
+
+    io = HighIo()
+    task = program(io)
+    top = np.full((10, 8), 0.01)
+    top[3:7, :] = 0.25  # a pile between the slot (-x end) and the spot (+x end)
+    task._target_heights = HeightGrid((0.0, 0.0), 0.0, 0.04, top)
+    named = {"above_source": np.array([0.6, 0.0]), "above_target": np.array([-0.14, 0.0])}
+    spot = PlaceChoice("above_target", np.array([0.15, 0.0]), 0.01, 0.0, np.array([1.0, 0.0]))
+    task._request_place(named["above_source"], spot, named, "box", 0.08,
+                        footprint_m=(0.06, 0.06, 0.0))
+    first, *rest = io.paths
+    assert len(first) == 2 and first[0][2] > 0.25 + 0.04, "over the spot, above the pile"
+    np.testing.assert_allclose(first[0][:2], first[1][:2])  # then straight down
+    assert first[1][2] == pytest.approx(0.01 + 0.04 + 0.08)
+    assert all(len(path) == 1 for path in rest[-1:]), "over the slot: straight down"
+    task._target_heights = HeightGrid((0.0, 0.0), 0.0, 0.04, np.full((10, 8), 0.01))
+    io.paths = []
+    task._request_place(named["above_source"], spot, named, "box", 0.08,
+                        footprint_m=(0.06, 0.06, 0.0))
+    assert len(io.paths[0]) == 1, "nothing on the way: one line"
