@@ -24,7 +24,7 @@ from types import SimpleNamespace
 
 from cell_core.node_graph import read_node_graph
 from cell_launcher.demo import ObjectEvents, parse_param_overrides, summarize
-from cell_launcher.processes import REPO_ROOT, NodeProcesses
+from cell_launcher.processes import REPO_ROOT, NodeProcesses, interrupt_on_termination
 from cell_launcher.timeline import write_timeline
 
 SERVICE_DEADLINE_S = 30.0
@@ -241,6 +241,7 @@ def main(argv=None) -> int:
                         help="set a node parameter for every run, e.g. injected faults: "
                         "sim_bridge_node.slip_probability:=0.1 (repeatable)")
     args = parser.parse_args(argv)
+    interrupt_on_termination()  # SIGTERM too stops the nodes this starts
     graph = read_node_graph()
     overrides = parse_param_overrides(args.param, {launch.node for launch in graph})
     seeds = [int(s) for s in args.seeds.split(",")]

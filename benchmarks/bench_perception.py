@@ -39,6 +39,9 @@ def main(argv=None) -> int:
     parser.add_argument("--no-load", action="store_true",
                         help="do not run a sim_bridge_node beside the measurement")
     args = parser.parse_args(argv)
+    from cell_launcher.processes import interrupt_on_termination
+
+    interrupt_on_termination()  # SIGTERM too stops the nodes this starts
 
     from cell_core.camera_geometry import back_project
     from cell_core.description import load_cell_description

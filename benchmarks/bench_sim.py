@@ -27,6 +27,9 @@ def main(argv=None) -> int:
     parser.add_argument("--objects", type=int, default=20)
     parser.add_argument("--json", help="write the figures to this file")
     args = parser.parse_args(argv)
+    from cell_launcher.processes import interrupt_on_termination
+
+    interrupt_on_termination()  # SIGTERM too stops the nodes this starts
 
     domain_id = random.SystemRandom().randint(1, 101)  # 0-101: clear of ephemeral ports
     os.environ["ROS_DOMAIN_ID"] = str(domain_id)

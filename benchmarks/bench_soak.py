@@ -35,7 +35,7 @@ from benchmarks.bench_cell import (
 )
 from cell_core.node_graph import read_node_graph
 from cell_launcher.demo import parse_param_overrides
-from cell_launcher.processes import NodeProcesses
+from cell_launcher.processes import NodeProcesses, interrupt_on_termination
 
 PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
 
@@ -123,6 +123,7 @@ def main(argv=None) -> int:
     parser.add_argument("-p", "--param", action="append", default=[], metavar="NODE.NAME:=VALUE",
                         help="set a node parameter for every scene (repeatable)")
     args = parser.parse_args(argv)
+    interrupt_on_termination()  # SIGTERM too stops the nodes this starts
     if args.picks < 1 or not 0 <= args.baseline_picks < args.picks:
         parser.error("--picks must be positive and --baseline-picks in [0, --picks)")
     graph = read_node_graph()

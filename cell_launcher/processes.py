@@ -97,6 +97,19 @@ def stop_process(process: ManagedProcess, grace_s: float = 5.0) -> int | None:
     return process.popen.poll()
 
 
+def interrupt_on_termination() -> None:
+    """SIGTERM (a CI timeout, ``timeout``, a supervisor) raises KeyboardInterrupt in the main
+    thread, as SIGINT does, so every ``with NodeProcesses`` on the way out stops its nodes;
+    without it a bench ended by SIGTERM left all four nodes running. SIGINT is set back to
+    Python's handler: a process started in the background by a non-interactive shell
+    inherits it ignored. Call it from a command's main thread."""
+    def interrupt(signum, _frame):
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 class NodeProcesses:
     """Processes started for one run; all reaped on exit."""
 
