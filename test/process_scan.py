@@ -31,3 +31,15 @@ def cell_processes(domain_id: int, marks=MARKS) -> list[int]:
 def node_processes(domain_id: int) -> list[int]:
     """PIDs of the node processes alone (what the launcher starts for the graph's nodes)."""
     return cell_processes(domain_id, marks=(b"cell_core.node_entry",))
+
+
+def reap(process, domain_id: int) -> None:
+    """A test's last word on what it started: ``process`` (a session leader) and its group
+    killed if it is still running, and any cell process left in ``domain_id``."""
+    import signal
+
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    for pid in cell_processes(domain_id):
+        os.kill(pid, signal.SIGKILL)

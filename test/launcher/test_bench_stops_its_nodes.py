@@ -11,7 +11,7 @@ import signal
 import subprocess
 import time
 
-from process_scan import cell_processes, node_processes
+from process_scan import cell_processes, node_processes, reap
 
 from cell_launcher.processes import REPO_ROOT
 
@@ -38,8 +38,4 @@ def test_sigterm_to_a_bench_stops_every_node_it_started(domain_id, tmp_path):
         bench.wait(timeout=STOP_TIMEOUT_S)
         assert cell_processes(domain_id) == [], "a node of the bench was left running"
     finally:
-        if bench.poll() is None:
-            os.killpg(bench.pid, signal.SIGKILL)
-            bench.wait()
-        for pid in cell_processes(domain_id):
-            os.kill(pid, signal.SIGKILL)
+        reap(bench, domain_id)

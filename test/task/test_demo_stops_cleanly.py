@@ -8,7 +8,7 @@ import subprocess
 import sys
 import time
 
-from process_scan import cell_processes, node_processes
+from process_scan import cell_processes, node_processes, reap
 
 from cell_launcher.processes import REPO_ROOT, node_environment
 
@@ -38,8 +38,4 @@ def test_ctrl_c_mid_run_leaves_no_node_behind(domain_id, tmp_path, robot_descrip
         # The nodes, the render worker and the demo itself: none left.
         assert cell_processes(domain_id) == []
     finally:
-        if demo.poll() is None:
-            os.killpg(demo.pid, signal.SIGKILL)
-            demo.wait()
-        for pid in cell_processes(domain_id):
-            os.kill(pid, signal.SIGKILL)
+        reap(demo, domain_id)
