@@ -17,6 +17,7 @@ Linux only (``/proc``). The figures go to ``--json``; per-scene lines are printe
 from __future__ import annotations
 
 import argparse
+import collections
 import datetime
 import json
 import os
@@ -79,6 +80,22 @@ def memory_growth(baseline_kb: dict[str, int], final_kb: dict[str, int]) -> dict
             if baseline_kb[name] > 0}
 
 
+def pick_outcomes(runs: list[dict], top: int = 12) -> dict:
+    """What the attempts ended in, over all runs: picks per result, and the commonest reasons
+    of those that did not transfer (the note up to its first colon)."""
+    results: collections.Counter = collections.Counter()
+    reasons: collections.Counter = collections.Counter()
+    for run in runs:
+        for pick in run.get("picks", []):
+            result = pick.get("result") or "unfinished"
+            results[result] += 1
+            if result != "transferred":
+                note = str(pick.get("note", "")).split(":")[0].strip()
+                reasons[f"{result}: {note}" if note else result] += 1
+    return {"by_result": dict(results.most_common()),
+            "failure_reasons": dict(reasons.most_common(top))}
+
+
 def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
                  growth_limit: float = 0.10, success_target: float = 0.99) -> dict:
     attempts = sum(r["attempts"] for r in runs)
@@ -98,6 +115,7 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "rss_kb_baseline": baseline_kb,
         "rss_kb_final": final_kb,
         "rss_growth": growth,
+        "pick_outcomes": pick_outcomes(runs),
         "unrecovered_faults": len(task_failures) + len(exited),
         "task_failures": task_failures,
         "nodes_exited": exited,

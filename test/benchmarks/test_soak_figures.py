@@ -47,3 +47,17 @@ def test_growth_and_targets():
     bad = soak_figures([run, dict(run, failed_attempts=5, stop_reason="failed: no lift")],
                        {"a": 100}, {"a": 111}, ["planner_node"])
     assert bad["unrecovered_faults"] == 2 and not any(bad["targets"].values())
+
+
+def test_pick_outcomes_count_results_and_the_reasons_of_failures():
+    from benchmarks.bench_soak import pick_outcomes
+
+    picks = [{"result": "transferred", "note": ""}, {"result": "transferred"},
+             {"result": "plan_failed", "note": "descend: Cartesian path achieved 64 %"},
+             {"result": "plan_failed", "note": "descend: no IK"},
+             {"result": "no_seal", "note": ""}, {"result": None}]
+    outcomes = pick_outcomes([{"picks": picks}, {"picks": picks[:1]}])
+    assert outcomes["by_result"] == {"transferred": 3, "plan_failed": 2, "no_seal": 1,
+                                     "unfinished": 1}
+    assert outcomes["failure_reasons"] == {"plan_failed: descend": 2, "no_seal": 1,
+                                           "unfinished": 1}
