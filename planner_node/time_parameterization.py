@@ -28,6 +28,13 @@ CHECK_SAMPLES_PER_SEGMENT = 24  # as the sim bridge's controller checks
 # Fractions of the (velocity, acceleration) limits tried in turn: toppra's own discretization
 # and the driver's spline between samples may exceed what toppra was given by a little.
 MARGIN_SCHEDULE = ((0.99, 0.99), (0.97, 0.95), (0.93, 0.85), (0.85, 0.7), (0.7, 0.5))
+# A path shorter than this [rad] is timed as one straight rest-to-rest quintic move: toppra
+# finds no timing for paths of a few mrad (a re-plan from where the arm already stood 0.004 rad
+# from its goal failed three times, and the soak's run with it), and so short a move has no
+# shape worth keeping.
+SHORT_PATH_RAD = 0.01
+QUINTIC_PEAK_VELOCITY = 1.875  # of 10 t^3 - 15 t^4 + 6 t^5: peak of its first derivative
+QUINTIC_PEAK_ACCELERATION = 5.7735  # ... and of its second (10 / sqrt(3))
 
 
 class TimingFailed(CellError):
@@ -125,6 +132,9 @@ def time_optimal(waypoints_rad: np.ndarray, velocity_limits_rad_s, acceleration_
         zeros = np.zeros((2, dof))
         return TimedTrajectory(np.array([0.0, sample_period_s]), positions, zeros, zeros, 0.0,
                                1.0, 1.0)
+    if float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1))) < SHORT_PATH_RAD:
+        return _short_move(waypoints[0], waypoints[-1], velocity_limits, acceleration_limits,
+                           sample_period_s, with_accelerations)
     ideal_s = _toppra(waypoints, velocity_limits, acceleration_limits).duration
     for velocity_scale, acceleration_scale in MARGIN_SCHEDULE:
         trajectory = _toppra(waypoints, velocity_limits * velocity_scale,
@@ -145,3 +155,28 @@ def time_optimal(waypoints_rad: np.ndarray, velocity_limits_rad_s, acceleration_
         f"no timing within the limits: the sampled spline still reaches {100 * ratios[0]:.1f} % "
         f"of the velocity and {100 * ratios[1]:.1f} % of the acceleration limit at "
         f"{velocity_scale:.0%}/{acceleration_scale:.0%} of them")
+
+
+def _short_move(start_rad, goal_rad, velocity_limits, acceleration_limits,
+                sample_period_s: float, with_accelerations: bool) -> TimedTrajectory:
+    """``start_rad`` to ``goal_rad`` on the joint-space line, as the quintic 10 t^3 - 15 t^4 +
+    6 t^5 (at rest at both ends, acceleration 0 there), in the least time that keeps its peak
+    velocity and acceleration within 95 % of every joint's limits; at least two periods."""
+    delta = goal_rad - start_rad
+    needed_s = max(np.max(QUINTIC_PEAK_VELOCITY * np.abs(delta) / (0.95 * velocity_limits)),
+                   np.max(np.sqrt(QUINTIC_PEAK_ACCELERATION * np.abs(delta)
+                                  / (0.95 * acceleration_limits))))
+    ideal_s = max(np.max(QUINTIC_PEAK_VELOCITY * np.abs(delta) / velocity_limits),
+                  np.max(np.sqrt(QUINTIC_PEAK_ACCELERATION * np.abs(delta)
+                                 / acceleration_limits)))
+    count = max(3, int(np.ceil(needed_s / sample_period_s)) + 1)
+    duration_s = (count - 1) * sample_period_s
+    tau = np.linspace(0.0, 1.0, count)[:, None]
+    shape = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    rate = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / duration_s
+    curvature = (60 * tau - 180 * tau**2 + 120 * tau**3) / duration_s**2
+    positions = start_rad + shape * delta
+    positions[-1] = goal_rad
+    return TimedTrajectory(np.linspace(0.0, duration_s, count), positions, rate * delta,
+                           curvature * delta if with_accelerations else None, float(ideal_s),
+                           0.95, 0.95)

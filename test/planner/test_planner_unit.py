@@ -166,6 +166,32 @@ def test_timed_trajectory_respects_every_limit(cell):
         assert trajectory.ideal_duration_s <= trajectory.duration_s
 
 
+def test_a_path_of_a_few_milliradians_is_timed_not_refused(cell):
+    """toppra finds no timing for a path of a few mrad: a joint move re-planned from where the
+    arm already stood 0.004 rad from its goal failed three times, and the soak's run with it.
+    Such a path is one quintic rest-to-rest move within the limits, for either spline."""
+    arm = cell.arm
+    velocity = np.array(arm.velocity_limits_rad_s)
+    acceleration = np.array(arm.acceleration_limits_rad_s2)
+    start = np.array(arm.home_positions_rad)
+    rng = np.random.default_rng(0)  # without the quintic, toppra refused 5 of these 20
+    for _ in range(20):
+        steps = rng.normal(size=(int(rng.integers(1, 4)), arm.dof))
+        steps *= rng.uniform(0.0002, 0.003) / np.linalg.norm(steps, axis=1, keepdims=True)
+        path = np.vstack([start, start + np.cumsum(steps, axis=0)])
+        goal = path[-1]
+        for with_accelerations in (True, False):
+            trajectory = time_optimal(path, velocity, acceleration,
+                                      with_accelerations=with_accelerations)
+            spline = trajectory.spline()
+            times = np.linspace(0.0, trajectory.duration_s, 2000)
+            assert np.all(np.abs(spline.derivative(1)(times)) <= velocity)
+            assert np.all(np.abs(spline.derivative(2)(times)) <= acceleration)
+            np.testing.assert_allclose(trajectory.positions_rad[[0, -1]], [start, goal])
+            assert np.all(trajectory.velocities_rad_s[[0, -1]] == 0.0)
+            assert 0.0 < trajectory.ideal_duration_s <= trajectory.duration_s < 0.2
+
+
 def line_deviation(kinematics, trajectory, start_pose, end_pose):
     """Largest distance of the tool from the start-end line [m] and angle from the commanded
     (slerped) orientation [rad] along the executed spline."""
