@@ -40,10 +40,10 @@ TOUCH_TOLERANCE_M = 0.001
 # ... if it was no deeper than this there: deeper, the held body's shape is wrong (a catalogue
 # cylinder reaching through the floor), not the object's pose a few mm off [m]
 TOUCH_MAX_DEPTH_M = 0.01
-# Held bodies of different shapes kept before the world is built again (each ~3.3 kB in the
+# Held bodies' collision shapes kept before the world is built again (each ~3.3 kB in the
 # client; a rebuild takes ~18 ms; a pick makes a few new shapes)
 MAX_HELD_SHAPES = 256
-PARKED_XYZ_M = (0.0, 0.0, 5.0)  # where held bodies wait while another one is attached
+PARKED_XYZ_M = (0.0, 0.0, 5.0)  # where a held body is made, out of the way
 
 
 @dataclass(frozen=True)
@@ -141,9 +141,9 @@ class PlanningScene:
             description = self.cell.bins[name]
             self._obstacles[f"{name}_bin"] = create_bin(
                 self.client, pose, description.wall_thickness_m, description.floor_thickness_m)
-        # Held bodies by shape, parked out of the way while not attached: PyBullet frees a
-        # collision shape only on resetSimulation, never on removeBody (bullet3 #2086, #3319).
-        self._held_bodies: dict[tuple, int] = {}
+        # Held bodies' collision shapes by shape: PyBullet frees a collision shape only on
+        # resetSimulation, never on removeBody (bullet3 #2086, #3319), so each is made once.
+        self._held_shapes: dict[tuple, int] = {}
 
     def close(self) -> None:
         self.client.disconnect()
@@ -168,31 +168,34 @@ class PlanningScene:
             self.client.resetBasePositionAndOrientation(self._attached_id, xyz, quat)
 
     def attach(self, body: AttachedBody | None) -> None:
-        """Hang ``body`` from the tool (None: nothing held). Cheap when it is unchanged, or
-        when a body of its shape was held since the world was last built."""
+        """Hang ``body`` from the tool (None: nothing held). Cheap when it is unchanged. A
+        collision shape is made once per shape since the world was last built, and the held
+        body made from it each time (removed again when another is attached)."""
         if body == self.attached:
             return
-        self.attached, self._attached_id = body, None
+        if self._attached_id is not None:
+            self.client.removeBody(self._attached_id)
+            self._attached_id = None
+        self.attached = body
         if body is None:
             return
-        shape = ("box", body.box_m) if body.box_m is not None else (
+        key = ("box", body.box_m) if body.box_m is not None else (
             "cylinder", body.radius_m, body.length_m)
-        if shape not in self._held_bodies:
-            if len(self._held_bodies) >= MAX_HELD_SHAPES:
+        if key not in self._held_shapes:
+            if len(self._held_shapes) >= MAX_HELD_SHAPES:
                 # Every new shape stays in the client until it is reset: without this the
                 # planner kept 3.3 kB a shape, and grew 15 % over a 1000-pick soak.
                 self.client.resetSimulation()
                 self._build_world()
                 self.world_builds += 1
             if body.box_m is not None:
-                collision = self.client.createCollisionShape(
+                self._held_shapes[key] = self.client.createCollisionShape(
                     pybullet.GEOM_BOX, halfExtents=[v / 2 for v in body.box_m])
             else:
-                collision = self.client.createCollisionShape(
+                self._held_shapes[key] = self.client.createCollisionShape(
                     pybullet.GEOM_CYLINDER, radius=body.radius_m, height=body.length_m)
-            self._held_bodies[shape] = self.client.createMultiBody(0.0, collision, -1,
-                                                                   PARKED_XYZ_M)
-        self._attached_id = self._held_bodies[shape]
+        self._attached_id = self.client.createMultiBody(0.0, self._held_shapes[key], -1,
+                                                        PARKED_XYZ_M)
 
     # --- queries ------------------------------------------------------------------------------
     def _checked_self_pairs(self) -> list[tuple[int, int]]:
