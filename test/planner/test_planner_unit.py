@@ -535,9 +535,9 @@ def test_bin_poses_read_back_from_perceptions_markers(cell):
     assert set(bin_poses_from_markers(markers, cell)) == {"target"}
 
 
-def test_held_bodies_are_reused_by_shape_and_the_world_is_rebuilt_past_the_bound(cell):
+def test_held_shapes_are_made_once_and_the_world_is_rebuilt_past_the_bound(cell):
     """PyBullet never frees a collision shape on removeBody: a body per attach grew the
-    planner 3.3 kB each time (15 % over a 1000-pick soak). A shape held before is reused, and
+    planner 3.3 kB each time (15 % over a 1000-pick soak). A shape held before is made once, and
     past MAX_HELD_SHAPES new shapes the client is reset and the world built again, after
     which the same queries give the same answers."""
     from planner_node.planning_scene import MAX_HELD_SHAPES, AttachedBody
