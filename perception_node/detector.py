@@ -127,7 +127,7 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
             detection.objects.append(fit)
     detection.objects = unique_objects(detection.objects)
     for fit in detection.objects:
-        reason = _unreachable(cell, estimate, fit)
+        reason = _unreachable(cell, estimate, fit, rim_z_m)
         if not reason and not fit.confident:
             reason = (f"pose not confirmed (support {fit.support:.2f}, seen through "
                       f"{fit.violation:.2f}{', ambiguous' if fit.ambiguous else ''})")
@@ -218,7 +218,8 @@ def unique_objects(fits: list[ObjectFit]) -> list[ObjectFit]:
     return kept
 
 
-def _unreachable(cell: CellDescription, estimate: BinEstimate, fit: ObjectFit) -> str:
+def _unreachable(cell: CellDescription, estimate: BinEstimate, fit: ObjectFit,
+                 rim_z_m: float) -> str:
     centre = fit.rectangle.centre_world
     tilt = np.degrees(np.arccos(np.clip(fit.face.normal_world[2], -1, 1)))
     if tilt > MAX_FACE_TILT_DEG:
@@ -228,10 +229,9 @@ def _unreachable(cell: CellDescription, estimate: BinEstimate, fit: ObjectFit) -
     if not inner <= radius <= outer:
         return f"outside the reachable annulus ({radius:.2f} m from the base)"
     local = transform_points(invert(estimate.pose.matrix), centre[None])[0]
-    length, width, depth = estimate.pose.inner_size_m
+    length, width, _ = estimate.pose.inner_size_m
     clearance = min(length / 2 - abs(local[0]), width / 2 - abs(local[1]))
     tool = cell.arm.end_effector
-    rim_z_m = cell.bins[estimate.name].floor_thickness_m + depth
     # A face this high above the rim is reached without the tool going below it: the walls
     # are no obstacle (a tea box lying across a jar and the wall's top at seed 10, never
     # picked for being by the wall, fell out when the jar was lifted).

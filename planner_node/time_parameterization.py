@@ -163,12 +163,13 @@ def _short_move(start_rad, goal_rad, velocity_limits, acceleration_limits,
     6 t^5 (at rest at both ends, acceleration 0 there), in the least time that keeps its peak
     velocity and acceleration within 95 % of every joint's limits; at least two periods."""
     delta = goal_rad - start_rad
-    needed_s = max(np.max(QUINTIC_PEAK_VELOCITY * np.abs(delta) / (0.95 * velocity_limits)),
-                   np.max(np.sqrt(QUINTIC_PEAK_ACCELERATION * np.abs(delta)
-                                  / (0.95 * acceleration_limits))))
-    ideal_s = max(np.max(QUINTIC_PEAK_VELOCITY * np.abs(delta) / velocity_limits),
-                  np.max(np.sqrt(QUINTIC_PEAK_ACCELERATION * np.abs(delta)
-                                 / acceleration_limits)))
+
+    def least_time_s(scale: float) -> float:  # at ``scale`` of every limit
+        return float(max(
+            np.max(QUINTIC_PEAK_VELOCITY * np.abs(delta) / (scale * velocity_limits)),
+            np.max(np.sqrt(QUINTIC_PEAK_ACCELERATION * np.abs(delta)
+                           / (scale * acceleration_limits)))))
+    needed_s, ideal_s = least_time_s(0.95), least_time_s(1.0)
     count = max(3, int(np.ceil(needed_s / sample_period_s)) + 1)
     duration_s = (count - 1) * sample_period_s
     tau = np.linspace(0.0, 1.0, count)[:, None]
@@ -178,5 +179,5 @@ def _short_move(start_rad, goal_rad, velocity_limits, acceleration_limits,
     positions = start_rad + shape * delta
     positions[-1] = goal_rad
     return TimedTrajectory(np.linspace(0.0, duration_s, count), positions, rate * delta,
-                           curvature * delta if with_accelerations else None, float(ideal_s),
+                           curvature * delta if with_accelerations else None, ideal_s,
                            0.95, 0.95)

@@ -78,9 +78,7 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
     set on the pile whose top would stand above ``unseen_z_m`` avoids spots nearer a wall than
     ``high_wall_margin_m``. None when the footprint fits nowhere (larger than the bin less
     its margins)."""
-    c, s = np.cos(heights.yaw_rad), np.sin(heights.yaw_rad)
-    to_bin = np.array([[c, s], [-s, c]])  # world xy -> bin xy (about the bin's centre)
-    centre = np.asarray(heights.center_xy_m, dtype=float)
+    to_bin, centre = _bin_frame(heights)
     cells = _cell_centres_bin(heights)
     tops, unknown = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)
     cell_tops, unknown = tops.ravel(), unknown.ravel()
@@ -104,8 +102,7 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
         if not len(spots):
             continue
         offsets = cells[None, :, :] - spots[:, None, :]
-        grow = heights.cell_m / 2  # a cell the footprint touches counts
-        under = ((np.abs(offsets @ axis_x) <= hx + grow) & (np.abs(offsets @ axis_y) <= hy + grow))
+        under = _under(offsets, axis_x, axis_y, (hx, hy), heights.cell_m)
         highest = np.where(under, cell_tops[None, :], -np.inf).max(axis=1)
         mean = (np.where(under, cell_tops[None, :], 0.0).sum(axis=1)
                 / np.maximum(under.sum(axis=1), 1))
@@ -154,9 +151,7 @@ def straight_down_from_z(heights: HeightGrid, let_go: list[LetGo], slot_tool_wor
     pile (seeds 5 and 7). At most the slot's height."""
     if choice.x_axis_world is None:
         return None
-    c, s = np.cos(heights.yaw_rad), np.sin(heights.yaw_rad)
-    to_bin = np.array([[c, s], [-s, c]])
-    centre = np.asarray(heights.center_xy_m, dtype=float)
+    to_bin, centre = _bin_frame(heights)
     cells = _cell_centres_bin(heights)
     tops = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)[0].ravel()
     axis_x = to_bin @ np.asarray(choice.x_axis_world, dtype=float)[:2]
@@ -168,9 +163,8 @@ def straight_down_from_z(heights: HeightGrid, let_go: list[LetGo], slot_tool_wor
     t = np.linspace(0.0, 1.0, samples)[1:]
     points = start_bin[None, :] + t[:, None] * (end_bin - start_bin)[None, :]
     offsets = cells[None, :, :] - points[:, None, :]
-    grow = heights.cell_m / 2
-    under = ((np.abs(offsets @ axis_x) <= footprint_m[0] / 2 + grow)
-             & (np.abs(offsets @ axis_y) <= footprint_m[1] / 2 + grow))
+    under = _under(offsets, axis_x, axis_y, (footprint_m[0] / 2, footprint_m[1] / 2),
+                   heights.cell_m)
     highest = np.where(under, tops[None, :], -np.inf).max(axis=1)
     # The bottom at t on the line to tool height z: (start_z - h) + t (z - start_z), at least
     # the highest top there plus the clearance.
@@ -224,6 +218,21 @@ def _turned_slots(slots_world, to_bin, footprint_yaw_rad: float):
             yield name, tool_world, turn
 
 
+def _bin_frame(heights: HeightGrid) -> tuple[np.ndarray, np.ndarray]:
+    """(2x2 world xy -> bin xy rotation, the bin's centre in world xy) of ``heights``."""
+    c, s = np.cos(heights.yaw_rad), np.sin(heights.yaw_rad)
+    return np.array([[c, s], [-s, c]]), np.asarray(heights.center_xy_m, dtype=float)
+
+
+def _under(offsets, axis_x, axis_y, half_m: tuple[float, float], cell_m: float) -> np.ndarray:
+    """Which cells (``offsets``: cell centres less the footprint's centre, bin xy, any leading
+    shape) a footprint of half extents ``half_m`` along ``axis_x``/``axis_y`` touches: a cell
+    counts when its centre is within half a cell of the footprint."""
+    grow = cell_m / 2
+    return (np.abs(offsets @ axis_x) <= half_m[0] + grow) & \
+        (np.abs(offsets @ axis_y) <= half_m[1] + grow)
+
+
 def _cell_centres_bin(heights: HeightGrid) -> np.ndarray:
     rows, cols = heights.top_z_m.shape
     xs = (np.arange(rows) + 0.5) * heights.cell_m - rows * heights.cell_m / 2
@@ -245,8 +254,7 @@ def _tops_with(heights, cells_bin, let_go, to_bin, centre, unseen_z_m):
         axis_x = axis_x / max(np.linalg.norm(axis_x), 1e-9)
         axis_y = np.array([-axis_x[1], axis_x[0]])
         offsets = cells - at
-        grow = heights.cell_m / 2
-        under = ((np.abs(offsets @ axis_x) <= placed.footprint_m[0] / 2 + grow)
-                 & (np.abs(offsets @ axis_y) <= placed.footprint_m[1] / 2 + grow))
+        under = _under(offsets, axis_x, axis_y,
+                       (placed.footprint_m[0] / 2, placed.footprint_m[1] / 2), heights.cell_m)
         tops = np.where(under, np.maximum(tops, placed.top_z_m), tops)
     return tops, (tops > seen) | ~np.isfinite(heights.top_z_m)
