@@ -12,10 +12,15 @@ from cell_core.poses import invert, transform_points
 # Points this close to an inner wall are the wall: its inner face, seen obliquely, stands up to
 # the rim there, and the edge cells read as full to the rim with nothing in them.
 WALL_FACE_MARGIN_M = 0.015
+# A cell reads the highest point in it, so an object's edge raises the whole cell: the placement
+# sees every neighbour up to a cell wider than it is. At 4 cm a floor spot beside a tall box read
+# as carried by it, and objects went onto the pile above the rim instead (45 % of placements in
+# the c03cbea bench). At 2 cm a cell still holds some 40 pixels of the target camera's image.
+CELL_M = 0.02
 
 
 def height_grid(points_world: np.ndarray, bin_pose: BinPose, description: BinDescription,
-                cell_m: float = 0.04) -> HeightGrid:
+                cell_m: float = CELL_M) -> HeightGrid:
     """Cells that show only floor read the floor's top; cells with no valid depth are NaN."""
     length, width, height = bin_pose.inner_size_m
     rows, cols = int(np.ceil(length / cell_m)), int(np.ceil(width / cell_m))

@@ -53,7 +53,7 @@ from cell_core.parameters import ParameterSpec, accept_updates, read_parameters
 from task_node.answering_peer import GONE, RETURNED, AnsweringPeer
 from task_node.grasp import SeenObject
 from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
-from task_node.request_store import STORE_HORIZON_S, expired
+from task_node.request_store import STORE_HORIZON_S, expired, stamp_s
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 # State topics: only the latest counts. A deep queue on a busy 2-core machine made the program
@@ -745,6 +745,10 @@ class TaskNode(Node):
             for old in expired({k: float(k) for k in self._detect_requests}, self._detections,
                                not_before_s):
                 del self._detect_requests[old]  # requests nobody waited for (the bins at start)
+                self._detections.pop(old, None)  # ... and their answers
+            for old in [k for k in self._detections if k not in self._detect_requests
+                        and stamp_s(k) < not_before_s - STORE_HORIZON_S]:
+                del self._detections[old]  # answers to another task node's requests
         self._detect_pub.publish(header)
         return key
 

@@ -1,30 +1,35 @@
 """Where in the target bin the next object goes. No rclpy here.
 
-The target camera's height grid (cell_core.height_grid), read a cycle late, plus the objects let
-go since that look, is the pile. A held object's footprint (the box it fills in tool axes, seen
-from above: a rectangle turned as the tool is over the slot it arrives at) is tried at every
-position, on a 1 cm lattice, where it lies wholly inside the bin's walls with a margin and within
-``reach_m`` of a slot (the planner's precomputed configurations over the target bin, from which
-the lowering runs straight, diagonally if need be). The spot kept is the lowest support, then the
-flattest (least difference between the highest and the mean top under the footprint), then the
-least turn of the cup (it turns on the way down to line the footprint up with the bin's length
-or width where that gives a lower or flatter support: a large box held askew fits only lined
-up), then the one whose footprint reaches least far from the bin's -x wall, then from its -y
-wall (bottom-left fill, as packing heuristics do: objects set down in the middle or in every
-corner first cut the floor into pieces too small for the large ones that come later), then the
-nearest its slot. Inside the walls, an object that lands tilted or slides stays in the bin; on
-the lowest support the pile fills from the floor up instead of growing a heap that spills.
-Before all of these: a spot where the object would not rest level (it would be carried by
-a few cells on one side, a can under the corner of a shoe box) is taken only where no other is
-left (``_tilts``): a shoe box set on a can lay askew, and the jar set on it next rolled off the
-pile. A spot carried by what was not seen (cells the camera did not see, objects let go since
-the look, whose tops are as they were held) is not known to be level, and counts as one that
-tilts: a cereal box let go on its end had fallen over, and the jar set on its predicted top
-fell out of the bin. Then: an object set on the pile (not the floor) that will stand above the rim
-goes no nearer a wall than ``high_wall_margin_m`` where any spot allows it (a can and a jar let
-go on a pile above the rim against the -x wall, where the fill starts, rolled off over it). On
-the floor the walls hold it: a tall box stood upright goes against them, not into the middle,
-where it cut the floor into pieces too small for a shoe box.
+The target camera's height grid (cell_core.height_grid), read a cycle late, plus the objects let go
+since that look, is the pile. A held object's footprint (the box it fills in tool axes, seen from
+above: a rectangle turned as the tool is over the slot it arrives at) is tried at every position,
+on a 1 cm lattice, where it lies wholly inside the bin's walls with a margin and within ``reach_m``
+of a slot (the planner's precomputed configurations over the target bin, from which the lowering
+runs straight, diagonally if need be). The spot kept is the lowest support, then the flattest
+(least difference between the highest and the mean top under the footprint), then the least turn of
+the cup (it turns on the way down to line the footprint up with the bin's length or width where
+that gives a lower or flatter support: a large box held askew fits only lined up), then the one
+whose footprint reaches least far from the bin's -x wall, then from its -y wall (bottom-left fill,
+as packing heuristics do: objects set down in the middle or in every corner first cut the floor
+into pieces too small for the large ones that come later), then the nearest its slot. Inside the
+walls, an object that lands tilted or slides stays in the bin; on the lowest support the pile fills
+from the floor up instead of growing a heap that spills. Before all of these, a spot where the
+object's top stays under the rim (``BELOW_RIM_TOLERANCE_M``) beats every spot where it would stand
+above it, and of those the lowest top (``TOP_ROUND_M``) comes first: under the rim the walls and
+the neighbours hold an object in, above it objects rolled off the pile, and the transfers, which
+keep the held object's bottom just above the rim, swept them out (in the c03cbea bench 45 % of the
+objects went onto supports above the rim; a jar set on a level top 0.31 m up, a shoe box on its
+end, was swept off by the next transfer). Then: a spot where the
+object would not rest level (it would be carried by a few cells on one side, a can under the corner
+of a shoe box) is taken only where no other is left (``_tilts``): a shoe box set on a can lay
+askew, and the jar set on it next rolled off the pile. A spot carried by what was not seen (cells
+the camera did not see, objects let go since the look, whose tops are as they were held) is not
+known to be level, and counts as one that tilts: a cereal box let go on its end had fallen over,
+and the jar set on its predicted top fell out of the bin. Then: an object set on the pile (not the
+floor) that will stand above the rim goes no nearer a wall than ``high_wall_margin_m`` where any
+spot allows it (a can and a jar let go on a pile above the rim against the -x wall, where the fill
+starts, rolled off over it). On the floor the walls hold it: a tall box stood upright goes against
+them, not into the middle, where it cut the floor into pieces too small for a shoe box.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ FILL_ROUND_M = 0.02  # footprint edges this close count as equally far along the
 ON_PILE_M = 0.02  # a support this far above the lowest cell is on the pile, not the floor [m]
 TILT_TOLERANCE_M = 0.015  # cells this close to the highest under a footprint carry it [m]
 MIN_CARRIED_SHARE = 0.3  # ... and an object carried by fewer of its cells than this tilts
+BELOW_RIM_TOLERANCE_M = 0.02  # a top this far above the rim still counts as under it [m]
+TOP_ROUND_M = 0.03  # tops above the rim this close count as equally high [m]
 ASTRIDE = 0.9  # a cell whose centre is within this share of its half width of an axis is on both
 
 
@@ -121,7 +128,15 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
                              inner_size_m[1] / 2 - (np.abs(spots[:, 1]) + reach_y))
         spills = (highest > floor_z + ON_PILE_M) & (highest + height_m > unseen_z_m) & (
             to_wall < high_wall_margin_m - 1e-9)
-        keys = np.stack([tilts.astype(float), spills.astype(float),
+        # Held in by the walls and its neighbours: a spot where the object's top stays under
+        # the rim comes first. Above it, objects rolled or slid off the pile, and the
+        # transfers, which clear the rim and no more, swept them out (seed 5's tea box).
+        # Above it, the lowest top first, ahead of a level support: a jar set on a level top
+        # 0.31 m up (a shoe box on its end) was swept off by the next object's transfer.
+        above_rim = highest + height_m > unseen_z_m + BELOW_RIM_TOLERANCE_M
+        top_above = np.where(above_rim, np.round((highest + height_m) / TOP_ROUND_M), 0.0)
+        keys = np.stack([above_rim.astype(float), top_above, tilts.astype(float),
+                         spills.astype(float),
                          np.round(highest / SUPPORT_ROUND_M),
                          np.round((highest - mean) / SUPPORT_ROUND_M),
                          np.full(len(spots), round(abs(turn), 3)),

@@ -18,3 +18,12 @@ def expired(requested_s: dict[str, float], answered: set[str] | dict, now_s: flo
     """Keys of ``requested_s`` (key -> sim time of the request) to drop at ``now_s``."""
     return [key for key, at_s in requested_s.items()
             if at_s < now_s - (STORE_HORIZON_S if key in answered else ABANDONED_S)]
+
+
+def stamp_s(key: str) -> float:
+    """The sim time a detection key (a request's stamp, stamp_key) stands for; -inf for a key
+    that is not one (an answer from elsewhere on the topic), so it is dropped first."""
+    try:
+        return float(key)
+    except ValueError:
+        return float("-inf")

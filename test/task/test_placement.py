@@ -182,6 +182,29 @@ def test_the_bin_fills_from_the_minus_x_wall_leaving_the_free_floor_in_one_piece
     assert 0.1 <= local[2][0] - first_row <= 0.1 + 0.04 + 0.0101, local
 
 
+def test_a_spot_under_the_rim_and_then_the_lowest_top_beat_a_level_top_on_a_tower():
+    """Seeds 1 and 9: a shoe box let go on its end stood 0.26-0.31 m up, its top level; every
+    floor spot beside it tilted (on the slope of a pile, by an object let go since the look),
+    so a jar, a cereal box and a can went onto the tower, and the next transfers swept them out
+    of the bin. An object whose top stays under the rim goes beside it; one that stands above
+    it wherever it goes takes the lowest top, on the slope, not the tower."""
+    top = np.tile(np.linspace(FLOOR_M, 0.15, 8), (10, 1))  # a slope: every spot tilts
+    top[5:9, 2:6] = 0.31  # the tower's level top, 16 x 16 cm
+    heights = grid(top, centre=(0.0, 0.0))
+    slots = {"above_target": tool_over(0.0, 0.0)}
+    jar = choose_place(heights, [], slots, (0.1, 0.1), INNER_M, 0.02, 0.5, RIM_M,
+                       height_m=0.096)
+    assert jar.support_z_m + 0.096 <= RIM_M + 0.02, (jar.support_z_m, in_bin(jar, heights))
+    tall = choose_place(heights, [], slots, (0.1, 0.1), INNER_M, 0.02, 0.5, RIM_M,
+                        height_m=0.25)
+    assert tall.support_z_m < 0.1, (tall.support_z_m, in_bin(tall, heights))
+    # With nothing lower than the tower's top, it still gets a spot.
+    top[:, :] = 0.31
+    on_top = choose_place(grid(top, centre=(0.0, 0.0)), [], slots, (0.1, 0.1), INNER_M, 0.02,
+                          0.5, RIM_M, height_m=0.096)
+    assert on_top.support_z_m == pytest.approx(0.31)
+
+
 def test_an_object_that_will_stand_above_the_rim_keeps_away_from_the_walls():
     top = np.full((10, 8), RIM_M - 0.03)  # a pile 3 cm under the rim, level, wall to wall
     top[:, -1] = FLOOR_M  # but for a strip of floor along the +y wall, too narrow for a can

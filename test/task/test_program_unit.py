@@ -301,6 +301,13 @@ def test_a_request_still_unanswered_outlives_the_answers_nobody_read():
     assert sorted(expired(requested, answered, ABANDONED_S + 1.0)) == sorted(requested)
 
 
+def test_a_detection_key_from_elsewhere_on_the_topic_is_oldest_not_an_error():
+    from task_node.request_store import stamp_s
+
+    assert stamp_s("812.250001") == 812.250001
+    assert stamp_s("perception_node") == float("-inf")
+
+
 def test_the_cup_is_turned_only_when_the_tool_itself_was_in_the_way():
     tool = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
             "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
