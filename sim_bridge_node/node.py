@@ -18,7 +18,6 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -95,10 +94,9 @@ class SimBridgeNode(Node):
                                  self._on_trajectory, RELIABLE_10)
         self.create_subscription(Bool, "estop", self._on_estop, RELIABLE_10)
         self.create_service(SetBool, "gripper/set_suction", self._on_set_suction)
-        # The reset service waits for the sim thread to rebuild the scene; its own group keeps
-        # the other callbacks running meanwhile (MultiThreadedExecutor in main()).
-        self.create_service(Trigger, "sim/reset", self._on_reset,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+        # The reset service waits for the sim thread to rebuild the scene (main() runs one
+        # executor thread: the other callbacks wait for it).
+        self.create_service(Trigger, "sim/reset", self._on_reset)
 
         self._rtf_samples: collections.deque = collections.deque()
         self._camera_stamps = {name: collections.deque(maxlen=20) for name in self.cell.cameras}
@@ -415,9 +413,11 @@ class SimBridgeNode(Node):
 
 
 def main(args=None) -> int:
-    from rclpy.executors import MultiThreadedExecutor
-
-    return run_node(SimBridgeNode, args, executor_factory=lambda: MultiThreadedExecutor(2))
+    # One executor thread (run_node's default), as in task_node (see there: rclpy's
+    # MultiThreadedExecutor busy-waits holding the GIL, ros2/rclpy#1452). Every callback only
+    # queues a command for the sim thread; the reset service waits for its own, and the
+    # commands that arrive meanwhile run after it, in order.
+    return run_node(SimBridgeNode, args)
 
 
 if __name__ == "__main__":
