@@ -864,7 +864,7 @@ class TaskNode(Node):
 
 def main(args=None) -> int:
     # One executor thread (run_node's default): every callback only stores and notifies, the
-    # program runs in its own thread. rclpy's MultiThreadedExecutor (Jazzy 7, Kilted 9) yields
+    # program runs in its own thread. rclpy's MultiThreadedExecutor (9.1.2, Kilted) yields
     # a callback's task again while it still waits in the thread pool, and its spin loop then
     # busy-waits holding the GIL (ros2/rclpy#1452, fixed in 10.0.4 by #1547): with three
     # threads the task saw each motion arrive 0.05-0.3 s after the simulator had it there.
