@@ -745,10 +745,10 @@ class TaskNode(Node):
             for old in expired({k: float(k) for k in self._detect_requests}, self._detections,
                                not_before_s):
                 del self._detect_requests[old]  # requests nobody waited for (the bins at start)
-                self._detections.pop(old, None)  # ... and their answers
+            # Answers without a request (theirs dropped just above, or another task node's)
             for old in [k for k in self._detections if k not in self._detect_requests
                         and stamp_s(k) < not_before_s - STORE_HORIZON_S]:
-                del self._detections[old]  # answers to another task node's requests
+                del self._detections[old]
         self._detect_pub.publish(header)
         return key
 

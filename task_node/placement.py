@@ -19,17 +19,17 @@ above it, and of those the lowest top (``TOP_ROUND_M``) comes first: under the r
 the neighbours hold an object in, above it objects rolled off the pile, and the transfers, which
 keep the held object's bottom just above the rim, swept them out (in the c03cbea bench 45 % of the
 objects went onto supports above the rim; a jar set on a level top 0.31 m up, a shoe box on its
-end, was swept off by the next transfer). Then: a spot where the
-object would not rest level (it would be carried by a few cells on one side, a can under the corner
-of a shoe box) is taken only where no other is left (``_tilts``): a shoe box set on a can lay
-askew, and the jar set on it next rolled off the pile. A spot carried by what was not seen (cells
-the camera did not see, objects let go since the look, whose tops are as they were held) is not
-known to be level, and counts as one that tilts: a cereal box let go on its end had fallen over,
-and the jar set on its predicted top fell out of the bin. Then: an object set on the pile (not the
-floor) that will stand above the rim goes no nearer a wall than ``high_wall_margin_m`` where any
-spot allows it (a can and a jar let go on a pile above the rim against the -x wall, where the fill
-starts, rolled off over it). On the floor the walls hold it: a tall box stood upright goes against
-them, not into the middle, where it cut the floor into pieces too small for a shoe box.
+end, was swept off by the next transfer). Then: a spot where the object would not rest level (it
+would be carried by a few cells on one side, a can under the corner of a shoe box) is taken only
+where no other is left (``_tilts``): a shoe box set on a can lay askew, and the jar set on it next
+rolled off the pile. A spot carried by what was not seen (cells the camera did not see, objects let
+go since the look, whose tops are as they were held) is not known to be level, and counts as one
+that tilts: a cereal box let go on its end had fallen over, and the jar set on its predicted top
+fell out of the bin. Then: an object set on the pile (not the floor) that will stand above the rim
+goes no nearer a wall than ``high_wall_margin_m`` where any spot allows it (a can and a jar let go
+on a pile above the rim against the -x wall, where the fill starts, rolled off over it). On the
+floor the walls hold it: a tall box stood upright goes against them, not into the middle, where it
+cut the floor into pieces too small for a shoe box.
 """
 
 from __future__ import annotations
@@ -129,10 +129,9 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
         spills = (highest > floor_z + ON_PILE_M) & (highest + height_m > unseen_z_m) & (
             to_wall < high_wall_margin_m - 1e-9)
         # Held in by the walls and its neighbours: a spot where the object's top stays under
-        # the rim comes first. Above it, objects rolled or slid off the pile, and the
-        # transfers, which clear the rim and no more, swept them out (seed 5's tea box).
-        # Above it, the lowest top first, ahead of a level support: a jar set on a level top
-        # 0.31 m up (a shoe box on its end) was swept off by the next object's transfer.
+        # the rim comes first; above it, the lowest top, ahead of a level support (a jar set
+        # on a level top 0.31 m up, a shoe box on its end, was swept off by the next transfer,
+        # which clears the rim and no more).
         above_rim = highest + height_m > unseen_z_m + BELOW_RIM_TOLERANCE_M
         top_above = np.where(above_rim, np.round((highest + height_m) / TOP_ROUND_M), 0.0)
         keys = np.stack([above_rim.astype(float), top_above, tilts.astype(float),
