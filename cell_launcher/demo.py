@@ -75,6 +75,7 @@ def summarize(report: dict, summary: dict, args, wall_s: float, sim_s: float | N
         # such wait); standing still for the suction dwell is part of the ideal cycle.
         "idle_fraction": waiting_s / run_s if transferred else 1.0,
         "still_fraction": max(0.0, 1.0 - moving_s / run_s) if transferred else 1.0,
+        "overlapped_fraction": overlapped_fraction(report),
         "mean_cycle_s": sum(cycles) / len(cycles) if cycles else None,
         "ideal_cycle_s": sum(ideal) / len(ideal) if ideal else None,
         "real_time_factor": sim_s / wall_s if wall_s > 0 else None,
@@ -119,14 +120,42 @@ class ObjectEvents:
         return [e for e in self.events if e[0] >= time_s]
 
 
+def _merged(intervals, low: float = -float("inf"), high: float = float("inf")) -> list:
+    """``intervals`` (start, end) clipped to [low, high], as disjoint sorted intervals."""
+    merged: list[list[float]] = []
+    for a, b in sorted((max(a, low), min(b, high)) for a, b in intervals):
+        if b <= a:
+            continue
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return merged
+
+
 def _union_length(intervals, low: float, high: float) -> float:
-    total, end = 0.0, low
-    for a, b in sorted(intervals):
-        a, b = max(a, end), min(b, high)
-        if b > a:
-            total += b - a
-            end = b
-    return total
+    return sum(b - a for a, b in _merged(intervals, low, high))
+
+
+def overlapped_fraction(report: dict) -> float | None:
+    """Of the time the cell was sensing or planning (the task's ``sensing`` and ``planning``
+    intervals, request to answer), the share during which the arm moved (``motion``): the
+    overlap the async mode is for; a sense-plan-move baseline has about none. None when
+    nothing was sensed or planned."""
+    work = _merged([(a, b) for a, b in report.get("sensing", []) + report.get("planning", [])])
+    moving = _merged([(a, b) for a, b, *_ in report.get("motion", [])])
+    total = sum(b - a for a, b in work)
+    if total <= 0.0:
+        return None
+    both, j = 0.0, 0
+    for a, b in work:
+        while j < len(moving) and moving[j][1] <= a:
+            j += 1
+        k = j
+        while k < len(moving) and moving[k][0] < b:
+            both += min(b, moving[k][1]) - max(a, moving[k][0])
+            k += 1
+    return both / total
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,8 +16,12 @@ camera's view (most of the way through the transfer), the source bin is sensed a
 k+1's descend is planned from the above-source configuration, so both are ready when the arm
 comes back. The target camera's look after each placement is read a cycle later: it verifies
 that placement and says where the next object goes.
-Sequential mode (the baseline): sense, then plan, then move, nothing ahead. Everything else is
-the same. Every pick records when the arm moved and when it waited, and for what.
+Sequential mode (the baseline): sense, then plan, then move, nothing overlapped with motion.
+The arm stands while every plan it will run is made (the lifts before the descend; the
+transfer, the lowerings and the return before the transfer; the raise once the object is let
+go) and while each camera's look is processed (the target's before the arm moves on from where
+it was asked for). Everything else is the same. Every pick records when the arm moved and when
+it waited, and for what.
 """
 
 from __future__ import annotations
@@ -238,6 +242,33 @@ class BinTransferProgram:
         if self._target_look_due is not None and phase in (Phase.LIFT, Phase.RETREAT):
             due, self._target_look_due = self._target_look_due, None
             self._look_at_target(*due, leave_s=0.0)
+            if self.settings.mode != "async":  # sense, plan, move: before the arm moves on
+                self._wait_target_look(record)
+
+    def _wait_answered(self, keys, record: PickRecord, what: str,
+                       started_s: float | None = None) -> None:
+        """Sequential mode's plan-then-move: the arm stands until the planner has answered
+        every one of ``keys`` (taken later, by ``_wait_plan``), at most plan_timeout_s; the
+        wait since ``started_s`` (default now) is recorded as planning ``what``."""
+        io = self.io
+        started = io.now_s() if started_s is None else started_s
+        deadline_s = io.now_s() + self.settings.plan_timeout_s
+        while any(io.plan_outcome(key) is None for key in keys) and io.now_s() < deadline_s:
+            io.wait_until(min(io.now_s() + LIFT_VERDICT_POLL_S, deadline_s))
+        ended = io.now_s()
+        if ended - started > 1e-3:
+            record.waits.append((f"planning {what}", started, ended))
+
+    def _wait_target_look(self, record: PickRecord | None) -> None:
+        """Sequential mode: the target camera's look at the last placement, waited for with
+        the arm standing (async mode reads it a cycle later, without waiting)."""
+        if self._placement_pending is None:
+            return
+        started = self.io.now_s()
+        self._check_placement()
+        ended = self.io.now_s()
+        if record is not None and ended - started > 1e-3:
+            record.waits.append(("sensing target", started, ended))
 
     def _close(self, record: PickRecord) -> None:
         now = self.io.now_s()
@@ -501,6 +532,11 @@ class BinTransferProgram:
             place_radius_m = 0.5 * float(np.hypot(footprint[0], footprint[1]))
             chosen: list[PlaceChoice] = []
             transfer_key = None  # a raised lift's transfer starts where that lift ends
+            if settings.mode != "async":  # sense, plan, move: the lifts answered first
+                started = io.now_s()
+                lifts.extend(self._lifts_without_held(lifts, lift_path, pace,
+                                                      started + settings.plan_timeout_s))
+                self._wait_answered([key for _, key, _ in lifts], record, "lift", started)
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
             # Where it goes: async, chosen while the arm descends (before it, the choice kept
@@ -511,8 +547,9 @@ class BinTransferProgram:
             if settings.mode != "async":
                 choose()
             meanwhile = functools.partial(
-                self._while_descending, choose if settings.mode == "async" else None, lifts,
-                lift_path, pace, io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s)
+                self._while_descending, choose, lifts, lift_path, pace,
+                io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s) \
+                if settings.mode == "async" else None
             at_contact = self._execute_into_contact(descend, "descend", record,
                                                     meanwhile=meanwhile)
             if not chosen:  # the move failed before it was under way
@@ -582,6 +619,8 @@ class BinTransferProgram:
                     above_source, spot, named, held, box[2], pace,
                     transfer_from=lifted.final_q if raise_m else None,
                     footprint_m=footprint)
+                self._wait_answered([transfer_key, *place_keys, return_key], record,
+                                    "transfer")
             transfer = self._wait_plan(transfer_key, record, "transfer")
             if transfer.failed and raise_m:  # down onto above the source bin, and from there
                 self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
@@ -608,8 +647,10 @@ class BinTransferProgram:
             ahead = self._look_ahead_async(ahead, *look)
             raise_key = None
             if not place.failed:  # lowered: a short drop stays in the bin
-                raise_key = io.plan_cartesian(place.final_q, [io.tool_pose(named[slot])],
-                                              "start=planned")
+                # async: planned while the object is lowered; sequential: once let go
+                raise_key = io.plan_cartesian(
+                    place.final_q, [io.tool_pose(named[slot])], "start=planned") \
+                    if settings.mode == "async" else None
                 self._enter(Phase.PLACE, record)
                 # Into contact: the pile in the target bin may stand higher than the rim (the
                 # planner does not know it); where it stops the object, the object is placed,
@@ -669,7 +710,9 @@ class BinTransferProgram:
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")
             self._enter(Phase.RETURN, record)
-            if record.result == "transferred":  # the target camera looks once the arm is away
+            # The target camera looks once the arm is away: async, during the return;
+            # sequential, after it, and the arm waits for the look.
+            if record.result == "transferred" and settings.mode == "async":
                 self._look_at_target(record, spot, place_radius_m, back.duration_s)
             if isinstance(ahead, tuple):  # its approach could not be planned: the usual way
                 _, pick, seen, detection = ahead
@@ -691,6 +734,10 @@ class BinTransferProgram:
             else:
                 self._execute(back, "return", record)
                 detection_key = self._sense(io.now_s())
+            if settings.mode != "async":
+                if record.result == "transferred":
+                    self._look_at_target(record, spot, place_radius_m, leave_s=0.0)
+                self._wait_target_look(record)
             self._close(record)
         if self._target_look_due is not None:  # the last placement, not looked at yet
             due, self._target_look_due = self._target_look_due, None
@@ -864,6 +911,7 @@ class BinTransferProgram:
             return
         self._placement_pending = None
         seen = self.io.wait_detection(key, self.settings.detect_timeout_s)
+        self.sensing_intervals.append((seen.requested_s, seen.answered_s or self.io.now_s()))
         if seen.result == "error":
             record.placement = f"not checked: {seen.reason}"
             return

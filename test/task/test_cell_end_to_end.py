@@ -15,7 +15,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from small_cell import start_small_cell
 from std_msgs.msg import String
 
-from cell_launcher.demo import ObjectEvents
+from cell_launcher.demo import ObjectEvents, overlapped_fraction
 from cell_launcher.processes import NodeProcesses
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -111,5 +111,13 @@ def test_small_scene_end_to_end(ros_context, domain_id, tmp_path, robot_descript
     # what the task node reports it transferred is what reached the target bin.
     fell_off_pile = [o for o, p in paths.items() if p[-1] != "in_target_bin"]
     assert int(summary["count_in_target_bin"]) == OBJECTS - len(fell_off_pile), summary
-    print(f"{mode}: {len(fell_off_pile)} fell off the target pile afterwards: {falls}")
+    # The overlap the modes differ by: async senses and plans while the arm moves; the
+    # sense-plan-move baseline makes every look and plan with the arm standing.
+    overlapped = overlapped_fraction(report)
+    print(f"{mode}: {len(fell_off_pile)} fell off the target pile afterwards: {falls}; "
+          f"sensing and planning overlapped with motion: {overlapped:.3f}")
     assert report["mode"] == mode
+    if mode == "async":
+        assert overlapped > 0.3, overlapped
+    else:
+        assert overlapped < 0.02, overlapped

@@ -703,3 +703,73 @@ def test_a_lowering_whose_line_from_the_slot_meets_the_pile_goes_over_the_spot_f
     task._request_place(named["above_source"], spot, named, "box", 0.08,
                         footprint_m=(0.06, 0.06, 0.0))
     assert len(io.paths[0]) == 1, "nothing on the way: one line"
+
+
+class ClockIo:
+    """Sim time that advances only while the program waits; planner answers and the target
+    camera's look come in at set times."""
+
+    def __init__(self, answered_at_s: dict[str, float], look_s: float = 0.3):
+        self.time_s, self.answered_at_s, self.look_s = 0.0, answered_at_s, look_s
+        self.looks: list[tuple[str, float]] = []
+
+    def now_s(self) -> float:
+        return self.time_s
+
+    def wait_until(self, time_s: float) -> None:
+        self.time_s = max(self.time_s, time_s)
+
+    def plan_outcome(self, key):
+        return True if self.time_s >= self.answered_at_s[key] else None
+
+    def report_phase(self, phase, program) -> None:
+        pass
+
+    def arm_moving(self) -> bool:
+        return False
+
+    def request_detection(self, not_before_s, bin_name="source"):
+        self.looks.append((bin_name, not_before_s))
+        return f"look{len(self.looks)}"
+
+    def detection_ready(self, key) -> bool:
+        return False
+
+    def wait_detection(self, key, timeout_s):
+        requested_s = self.time_s
+        self.time_s += self.look_s
+        return type("D", (), {"result": "ok", "occupied_px": 900, "heights": None,
+                              "requested_s": requested_s, "answered_s": self.time_s})()
+
+
+def test_sequential_mode_waits_for_every_plan_it_asked_for_and_records_the_wait():
+    from task_node.program import PickRecord
+
+    io = ClockIo({"lift": 0.13, "lift_short": 0.21})
+    task = BinTransferProgram(io, TaskSettings(mode="sequential", plan_timeout_s=5.0))
+    record = PickRecord(1)
+    task._wait_answered(["lift", "lift_short"], record, "lift")
+    assert 0.21 <= io.time_s < 0.25  # the later answer, polled every 20 ms
+    assert record.waits == [("planning lift", 0.0, io.time_s)]
+    io.answered_at_s["never"] = 99.0
+    task._wait_answered(["never"], record, "transfer")
+    assert io.time_s == pytest.approx(0.24 + 5.0, abs=0.03)  # no longer than the deadline
+
+
+@pytest.mark.parametrize("mode", ["async", "sequential"])
+def test_the_target_look_due_at_the_lift_is_waited_for_only_in_sequential_mode(mode):
+    from task_node.placement import PlaceChoice
+    from task_node.program import Phase, PickRecord
+
+    io = ClockIo({}, look_s=0.3)
+    task = BinTransferProgram(io, TaskSettings(mode=mode))
+    placed, record = PickRecord(1), PickRecord(2)
+    task._target_look_due = (placed, PlaceChoice("above_target", np.zeros(2), None), 0.05)
+    task._enter(Phase.LIFT, record)
+    assert io.looks == [("target", 0.0)]  # asked for in both modes, the arm out of its view
+    if mode == "sequential":
+        assert record.waits == [("sensing target", 0.0, 0.3)]
+        assert task._placement_pending is None and task.sensing_intervals == [(0.0, 0.3)]
+    else:  # read a cycle later, without waiting
+        assert record.waits == [] and task._placement_pending is not None
+        assert io.time_s == 0.0
