@@ -35,7 +35,8 @@ SERVICE_DEADLINE_S = 30.0
 IDEMPOTENT_DEADLINE_S = 5.0
 IDEMPOTENT_ATTEMPTS = 6
 MEANS = ("picks_per_hour", "success_rate", "mean_picks_per_hour", "idle_fraction",
-         "mean_cycle_s", "ideal_cycle_s", "real_time_factor")  # averaged over runs per mode
+         "overlapped_fraction", "mean_cycle_s", "ideal_cycle_s",
+         "real_time_factor")  # averaged over runs per mode
 FIGURES = ("objects_total", "objects_transferred", "objects_lost", "attempts",
            "failed_attempts") + MEANS
 
@@ -304,6 +305,7 @@ def main(argv=None) -> int:
         "attempts",
         "picks/h",
         "idle",
+        "overlap",
         "cycle s",
         "ideal s",
         "rtf",
@@ -318,6 +320,7 @@ def main(argv=None) -> int:
             str(r["attempts"]),
             f"{r['picks_per_hour']:.0f}",
             f"{r['idle_fraction']:.3f}",
+            _text(r.get("overlapped_fraction")),
             _text(r["mean_cycle_s"]),
             _text(r["ideal_cycle_s"]),
             _text(r["real_time_factor"]),
