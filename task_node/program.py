@@ -545,7 +545,10 @@ class BinTransferProgram:
             choose = functools.partial(self._choose_spot, record, named, box, footprint, seen,
                                        chosen)
             if settings.mode != "async":
+                started = io.now_s()
                 choose()
+                if io.now_s() - started > 1e-3:
+                    record.waits.append(("planning placement", started, io.now_s()))
             meanwhile = functools.partial(
                 self._while_descending, choose, lifts, lift_path, pace,
                 io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s) \
@@ -1023,11 +1026,12 @@ class BinTransferProgram:
         self._check_placement(wait=False)
         spot = self._place_spot(named, box, footprint)
         chosen.append(spot)
-        record.place_spot = "{} {:+.3f} {:+.3f} turn {:+.0f} deg support {}; held {}".format(
-            spot.slot, *spot.xy_world, math.degrees(spot.turn_rad),
-            "unknown" if spot.support_z_m is None else f"{spot.support_z_m:.3f}",
-            "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
-            else "unmeasured")
+        record.place_spot = "{} {:+.3f} {:+.3f} turn {:+.0f} deg support {}; held {}; {} let " \
+            "go since the target's last look".format(
+                spot.slot, *spot.xy_world, math.degrees(spot.turn_rad),
+                "unknown" if spot.support_z_m is None else f"{spot.support_z_m:.3f}",
+                "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
+                else "unmeasured", len(self._unseen_placements))
 
     def _place_spot(self, named, box, footprint=None) -> PlaceChoice:
         """Where the object held in ``box`` (extents in tool axes; ``footprint`` its outline:
