@@ -78,6 +78,17 @@ REJOIN_RETRY_S = 1.0
 # more; with the 0.1 s check and the status on DDS, noticed 0.8-0.9 s after a kill (the contract:
 # within 1.5 s; at 1.0 s here one kill was noticed 1.48 s after it).
 DRIVER_SILENT_S = 0.75
+DRIVER_CHECK_S = 0.1  # the period of that check (wall clock) [s]
+
+
+def driver_silent(silent_s: float, since_last_check_s: float) -> bool:
+    """Whether joint states unheard for ``silent_s`` mean the driver is down. Not when this
+    check itself ran more than half of DRIVER_SILENT_S late: then this node stood still (its
+    executor or its process starved), and the joint states that came meanwhile wait in its
+    queue, to be taken right after this check. On 2 loaded cores such a stall halted moves
+    mid-run twice in a 16-scene bench ("no joint states for 0.77 s", and "back" 1-14 ms
+    later); a dead driver is still noticed one check later at most."""
+    return silent_s > DRIVER_SILENT_S and since_last_check_s < DRIVER_SILENT_S / 2
 
 PARAMETERS = (
     ParameterSpec("cell_description", "", "path of the cell description YAML; '' = default"),
@@ -192,6 +203,7 @@ class TaskNode(Node):
         # e-stop: nothing is sent and deadlines stand still until it is heard again.
         self._driver_silent = False
         self._last_joint_wall_s: float | None = None
+        self._last_driver_check_wall_s: float | None = None
         self._halts = 0  # e-stop presses and driver losses: a move under way was interrupted
         self.driver_losses: list[tuple[float, float | None]] = []  # (lost, back) sim time
         self._estop_presses = 0
@@ -238,7 +250,8 @@ class TaskNode(Node):
         accept_updates(self, PARAMETERS, RUNTIME_PARAMETERS, self._on_parameter)
         self.create_service(Trigger, "task/start", self._on_start, callback_group=group)
         # Wall clock on purpose: sim time stops with the driver that publishes it.
-        self._driver_timer = self.create_timer(0.1, self._watch_driver, callback_group=group,
+        self._driver_timer = self.create_timer(DRIVER_CHECK_S, self._watch_driver,
+                                               callback_group=group,
                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
         if values["autostart"]:
             self._start_run()
@@ -297,10 +310,12 @@ class TaskNode(Node):
     def _watch_driver(self) -> None:
         """Timer (wall clock): a driver silent for DRIVER_SILENT_S halts the task."""
         def update():
+            now = time.monotonic()
+            last_check, self._last_driver_check_wall_s = self._last_driver_check_wall_s, now
             if self._driver_silent or self._last_joint_wall_s is None:
                 return
-            silent_s = time.monotonic() - self._last_joint_wall_s
-            if silent_s > DRIVER_SILENT_S:
+            silent_s = now - self._last_joint_wall_s
+            if driver_silent(silent_s, now - (last_check or now)):
                 self._driver_silent = True
                 self._halts += 1
                 self.driver_losses.append((self.now_s(), None))

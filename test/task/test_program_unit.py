@@ -773,3 +773,14 @@ def test_the_target_look_due_at_the_lift_is_waited_for_only_in_sequential_mode(m
     else:  # read a cycle later, without waiting
         assert record.waits == [] and task._placement_pending is not None
         assert io.time_s == 0.0
+
+
+def test_the_driver_is_down_after_its_silence_unless_this_node_itself_stood_still():
+    from task_node.node import DRIVER_CHECK_S, DRIVER_SILENT_S, driver_silent
+
+    assert not driver_silent(DRIVER_SILENT_S - 0.01, DRIVER_CHECK_S)
+    assert driver_silent(DRIVER_SILENT_S + 0.05, DRIVER_CHECK_S)  # checked on time: down
+    # The check ran 0.8 s after the one before: the node stalled, and the joint states that
+    # came meanwhile are still queued. Judged at the next check, on time.
+    assert not driver_silent(0.81, 0.8)
+    assert driver_silent(0.91, DRIVER_CHECK_S)
