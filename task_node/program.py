@@ -17,11 +17,12 @@ k+1's descend is planned from the above-source configuration, so both are ready 
 comes back. The target camera's look after each placement is read a cycle later: it verifies
 that placement and says where the next object goes.
 Sequential mode (the baseline): sense, then plan, then move, nothing overlapped with motion.
-The arm stands while every plan it will run is made (the lifts before the descend; the
-transfer, the lowerings and the return before the transfer; the raise once the object is let
-go) and while each camera's look is processed (the target's before the arm moves on from where
-it was asked for). Everything else is the same. Every pick records when the arm moved and when
-it waited, and for what.
+The arm stands while each plan it runs is made, and only the plans it needs are asked for: the
+lift once the grasp is decided, from where the cup stopped; the transfer and the first lowering
+before the transfer; another lowering only where that one was refused; the raise once the
+object is let go; the return only where no approach from over the target is taken. It stands
+too while each camera's look is processed (the target's, where it is asked for). Everything
+else is the same. Every pick records when the arm moved and when it waited, and for what.
 """
 
 from __future__ import annotations
@@ -245,14 +246,13 @@ class BinTransferProgram:
             if self.settings.mode != "async":  # sense, plan, move: before the arm moves on
                 self._wait_target_look(record)
 
-    def _wait_answered(self, keys, record: PickRecord, what: str,
-                       started_s: float | None = None) -> None:
+    def _wait_answered(self, keys, record: PickRecord, what: str) -> None:
         """Sequential mode's plan-then-move: the arm stands until the planner has answered
         every one of ``keys`` (taken later, by ``_wait_plan``), at most plan_timeout_s; the
-        wait since ``started_s`` (default now) is recorded as planning ``what``."""
+        wait is recorded as planning ``what``."""
         io = self.io
-        started = io.now_s() if started_s is None else started_s
-        deadline_s = io.now_s() + self.settings.plan_timeout_s
+        started = io.now_s()
+        deadline_s = started + self.settings.plan_timeout_s
         while any(io.plan_outcome(key) is None for key in keys) and io.now_s() < deadline_s:
             io.wait_until(min(io.now_s() + LIFT_VERDICT_POLL_S, deadline_s))
         ended = io.now_s()
@@ -517,26 +517,25 @@ class BinTransferProgram:
             lift_end[2, 3] += raise_m
             lift_path = [pick["pre"], lift_end]
             record.lift_raise_m = raise_m
-            # Planned ahead from where the descend ends and from LIFT_ALSO_FROM_M before that:
-            # the cup stops where the object stops it, and a lift more than 0.008 rad (about
-            # 4 mm there) from where it stopped is planned again at contact, while the arm waits.
+            # Async: planned ahead from where the descend ends and from LIFT_ALSO_FROM_M
+            # before that: the cup stops where the object stops it, and a lift more than 0.008
+            # rad (about 4 mm there) from where it stopped is planned again at contact, while
+            # the arm waits. Sequential: planned once, from where the cup stopped, after the
+            # grasp.
             lift_options = f"held={held};start=planned{pace}"
-            lift_starts = [descend.final_q]
-            short_q = self._configuration_at(
-                descend, along_tool_z(pick["contact"], -LIFT_ALSO_FROM_M))
-            if short_q is not None and float(np.max(np.abs(short_q - descend.final_q))) > \
-                    CONTACT_REPLAN_RAD:
-                lift_starts.append(short_q)
-            lifts = [(q, io.plan_cartesian(q, lift_path, lift_options), True)
-                     for q in lift_starts]
+            lifts = []
+            if settings.mode == "async":
+                lift_starts = [descend.final_q]
+                short_q = self._configuration_at(
+                    descend, along_tool_z(pick["contact"], -LIFT_ALSO_FROM_M))
+                if short_q is not None and \
+                        float(np.max(np.abs(short_q - descend.final_q))) > CONTACT_REPLAN_RAD:
+                    lift_starts.append(short_q)
+                lifts = [(q, io.plan_cartesian(q, lift_path, lift_options), True)
+                         for q in lift_starts]
             place_radius_m = 0.5 * float(np.hypot(footprint[0], footprint[1]))
             chosen: list[PlaceChoice] = []
             transfer_key = None  # a raised lift's transfer starts where that lift ends
-            if settings.mode != "async":  # sense, plan, move: the lifts answered first
-                started = io.now_s()
-                lifts.extend(self._lifts_without_held(lifts, lift_path, pace,
-                                                      started + settings.plan_timeout_s))
-                self._wait_answered([key for _, key, _ in lifts], record, "lift", started)
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
             # Where it goes: async, chosen while the arm descends (before it, the choice kept
@@ -563,7 +562,7 @@ class BinTransferProgram:
             near = [lifts[i] for i in sorted(  # with the held body first, then the nearest
                 (i for i, off in enumerate(off_rad) if off <= CONTACT_REPLAN_RAD),
                 key=lambda i: (not lifts[i][2], off_rad[i]))]
-            if not near:
+            if not near and settings.mode == "async":
                 # The cup stopped elsewhere: lift from there, planned while the seal forms.
                 near = [(at_contact, io.plan_cartesian(at_contact, lift_path, lift_options),
                          True)]
@@ -579,6 +578,9 @@ class BinTransferProgram:
                     above_source, spot, named, held, box[2], pace, footprint_m=footprint)
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
+            if not near:  # sequential: from where the cup stopped, once the grasp is decided
+                near = [(at_contact, io.plan_cartesian(at_contact, lift_path, lift_options),
+                         True)]
             for _, key, _ in near:  # with the held body first, then without it
                 lift = self._wait_plan(key, record, "lift")
                 if not lift.failed:
@@ -617,13 +619,13 @@ class BinTransferProgram:
                            record)
             elif settings.mode == "async" and lifted is not lift:  # it ended elsewhere
                 transfer_key = self._request_transfer(lifted.final_q, spot, named, pace)
-            if settings.mode != "async":
+            if settings.mode != "async":  # the transfer and the first lowering, no more
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace,
                     transfer_from=lifted.final_q if raise_m else None,
-                    footprint_m=footprint)
-                self._wait_answered([transfer_key, *place_keys, return_key], record,
-                                    "transfer")
+                    footprint_m=footprint, when_needed=True)
+                place_keys[0] = place_keys[0]()
+                self._wait_answered([transfer_key, place_keys[0]], record, "transfer")
             transfer = self._wait_plan(transfer_key, record, "transfer")
             if transfer.failed and raise_m:  # down onto above the source bin, and from there
                 self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
@@ -644,7 +646,7 @@ class BinTransferProgram:
             ahead = None
             look = (named[slot], detection_key, attempts_by_object, record)
             for place_key in place_keys:  # just above the pile, else just above the rim
-                place = self._wait_plan(place_key, record, "place")
+                place = self._wait_plan(_asked(place_key), record, "place")
                 if not place.failed:
                     break
             ahead = self._look_ahead_async(ahead, *look)
@@ -709,7 +711,7 @@ class BinTransferProgram:
                     planned_descend, approach_from = (approach, *ahead[1:]), slot
                     self._close(record)
                     continue
-            back = self._wait_plan(return_key, record, "return")
+            back = self._wait_plan(_asked(return_key), record, "return")
             if back.failed:
                 raise TaskFailed(f"no return motion: {back.reason}")
             self._enter(Phase.RETURN, record)
@@ -1056,14 +1058,17 @@ class BinTransferProgram:
         return PlaceChoice(slot, self.io.tool_pose(named[slot])[:2, 3].copy(), None)
 
     def _request_place(self, above_source, spot: PlaceChoice, named, held, height_m,
-                       pace: str = "", transfer_from=None, footprint_m=None):
+                       pace: str = "", transfer_from=None, footprint_m=None,
+                       when_needed: bool = False):
         """Transfer to ``spot``'s slot (from ``transfer_from``, where a raised lift ends, else
         from above the source bin), the lowerings there (to its position, the object's bottom
         just above the pile; in case that is refused, just above the rim; and then straight
         down over the slot) and the return (planner keys). To the spot on one line from the
         slot where that line keeps the held object (``footprint_m``: its outline) clear of the
         pile, else to over the spot first and straight down from there
-        (placement.straight_down_from_z)."""
+        (placement.straight_down_from_z). With ``when_needed`` (sequential mode), the
+        lowerings and the return are not asked for yet: each is a callable that asks for it
+        and returns its key (``_asked``), so nothing is planned that is not waited for."""
         io, settings = self.io, self.settings
         over_slot = io.tool_pose(named[spot.slot])
         rim_bottom_z = settings.target_rim_z_m + settings.place_clearance_m
@@ -1093,12 +1098,15 @@ class BinTransferProgram:
                 over = low.copy()
                 over[2, 3] = over_z
                 path = [over, low]
-            place_keys.append(io.plan_cartesian(named[spot.slot], path,
+            place_keys.append(functools.partial(io.plan_cartesian, named[spot.slot], path,
                                                 f"held={held};start=planned{pace}"))
+        if not when_needed:  # asked for in this order: the planner answers in order
+            place_keys = [ask() for ask in place_keys]
         transfer_key = self._request_transfer(
             above_source if transfer_from is None else transfer_from, spot, named, pace)
-        return_key = io.plan_joint(named[spot.slot], above_source, "start=planned")
-        return transfer_key, place_keys, return_key
+        return_key = functools.partial(io.plan_joint, named[spot.slot], above_source,
+                                       "start=planned")
+        return transfer_key, place_keys, return_key if when_needed else return_key()
 
     def _request_transfer(self, start_q, spot: PlaceChoice, named, pace: str = ""):
         return self.io.plan_joint(start_q, named[spot.slot],
@@ -1221,6 +1229,12 @@ def stir_target(objects: list, stirs_before: int):
     objects unpickable (a tea box tilted 70 deg, a soap bar by a wall)."""
     ordered = sorted(objects, key=lambda o: -float(o.pose_world[2, 3]))
     return ordered[stirs_before % len(ordered)]
+
+
+def _asked(key_or_ask) -> str:
+    """A planner key, asking for the plan first where it is a callable that does
+    (``_request_place(when_needed=True)``)."""
+    return key_or_ask() if callable(key_or_ask) else key_or_ask
 
 
 def _key(pick) -> str:
