@@ -15,6 +15,7 @@ import os
 import time
 
 import numpy as np
+import pytest
 from graph_probe import GraphProbe
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -48,6 +49,10 @@ def _limits_kept(probe, limits, since_s: float) -> None:
     assert not outside.any(), positions[outside.any(axis=1)][:3]
 
 
+# 10000 suction cases, 10000 trajectories and 500 frames over DDS: the suite's 300 s, a guard
+# against hangs, was passed on a day the machine ran at half speed (2026-12-19); the cases are
+# what the test is about, so the guard is wider here.
+@pytest.mark.timeout(900)
 def test_running_nodes_survive_malformed_messages(ros_context, domain_id, tmp_path, cell,
                                                   real_frame, robot_description_ok):
     limits = joint_limits_for(cell)
