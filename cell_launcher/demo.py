@@ -142,20 +142,14 @@ def overlapped_fraction(report: dict) -> float | None:
     intervals, request to answer), the share during which the arm moved (``motion``): the
     overlap the async mode is for; a sense-plan-move baseline has about none. None when
     nothing was sensed or planned."""
-    work = _merged([(a, b) for a, b in report.get("sensing", []) + report.get("planning", [])])
-    moving = _merged([(a, b) for a, b, *_ in report.get("motion", [])])
-    total = sum(b - a for a, b in work)
+    def length(intervals) -> float:
+        return sum(b - a for a, b in _merged(intervals))
+    work = [(a, b) for a, b in report.get("sensing", []) + report.get("planning", [])]
+    moving = [(a, b) for a, b, *_ in report.get("motion", [])]
+    total = length(work)
     if total <= 0.0:
         return None
-    both, j = 0.0, 0
-    for a, b in work:
-        while j < len(moving) and moving[j][1] <= a:
-            j += 1
-        k = j
-        while k < len(moving) and moving[k][0] < b:
-            both += min(b, moving[k][1]) - max(a, moving[k][0])
-            k += 1
-    return both / total
+    return (total + length(moving) - length(work + moving)) / total  # |W n M| = |W|+|M|-|W u M|
 
 
 def build_parser() -> argparse.ArgumentParser:

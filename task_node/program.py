@@ -255,9 +255,7 @@ class BinTransferProgram:
         deadline_s = started + self.settings.plan_timeout_s
         while any(io.plan_outcome(key) is None for key in keys) and io.now_s() < deadline_s:
             io.wait_until(min(io.now_s() + LIFT_VERDICT_POLL_S, deadline_s))
-        ended = io.now_s()
-        if ended - started > 1e-3:
-            record.waits.append((f"planning {what}", started, ended))
+        self._record_wait(record, f"planning {what}", started)
 
     def _wait_target_look(self, record: PickRecord | None) -> None:
         """Sequential mode: the target camera's look at the last placement, waited for with
@@ -266,9 +264,14 @@ class BinTransferProgram:
             return
         started = self.io.now_s()
         self._check_placement()
+        self._record_wait(record, "sensing target", started)
+
+    def _record_wait(self, record: PickRecord | None, what: str, started_s: float) -> None:
+        """The arm stood still from ``started_s`` until now waiting for ``what``: recorded in
+        ``record`` (not when it took no time, or the arm moved meanwhile)."""
         ended = self.io.now_s()
-        if record is not None and ended - started > 1e-3:
-            record.waits.append(("sensing target", started, ended))
+        if record is not None and ended - started_s > 1e-3 and not self.io.arm_moving():
+            record.waits.append((what, started_s, ended))
 
     def _close(self, record: PickRecord) -> None:
         now = self.io.now_s()
@@ -281,11 +284,9 @@ class BinTransferProgram:
         """The planner's answer to ``key``; the arm standing still meanwhile is a wait."""
         started = self.io.now_s()
         result = self.io.wait_plan(key, self.settings.plan_timeout_s)
-        ended = self.io.now_s()
         if result.answered_s > 0.0:
             self.planning_intervals.append((result.requested_s, result.answered_s))
-        if record is not None and ended - started > 1e-3 and not self.io.arm_moving():
-            record.waits.append((f"planning {what}", started, ended))
+        self._record_wait(record, f"planning {what}", started)
         return result
 
     def _execute(self, plan, label: str, record: PickRecord, contact: bool = False):
@@ -375,8 +376,7 @@ class BinTransferProgram:
         self.sensing_intervals.append((detection.requested_s, detection.answered_s or ended))
         self.detections.append((detection.requested_s, detection.image_stamp_s,
                                 detection.result))
-        if record is not None and ended - started > 1e-3 and not self.io.arm_moving():
-            record.waits.append(("sensing", started, ended))
+        self._record_wait(record, "sensing", started)
         return detection
 
     # --- the program -------------------------------------------------------------------------
@@ -546,8 +546,7 @@ class BinTransferProgram:
             if settings.mode != "async":
                 started = io.now_s()
                 choose()
-                if io.now_s() - started > 1e-3:
-                    record.waits.append(("planning placement", started, io.now_s()))
+                self._record_wait(record, "planning placement", started)
             meanwhile = functools.partial(
                 self._while_descending, choose, lifts, lift_path, pace,
                 io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s) \
