@@ -192,18 +192,30 @@ class PlannerNode(Node):
                 grid_points_per_bin=config.library_grid_points, clearance_m=0.03,
                 rrt_star_budget_s=config.rrt_star_budget_s, simplify_budget_s=0.5,
                 resolution_rad=0.01, padding_m=config.collision_padding_m))
+        # The scene first, with the nominal bins, while perception's latched bins are being
+        # discovered; then the measured bins placed in it. Its self-collision matrix comes from
+        # the cache after the first start (sampling it took 1.3-1.9 s, and a respawned planner
+        # answered that much later).
+        started_s = time.monotonic()
+        cache_dir = config.cache_dir or default_cache_dir()
+        planner = MotionPlanner(self.cell, settings, cache_dir=cache_dir)
+        scene_s = time.monotonic() - started_s
         bins = self._wait_for_bins()
         if self._stop.is_set():
+            planner.close()
             raise PlanningStopped("stopped while waiting for the bins")
-        planner = MotionPlanner(self.cell, settings, bins)
-        library = planner.prepare_library(config.cache_dir or default_cache_dir(),
+        if bins:
+            planner.place_bins(bins)
+        waited_s = time.monotonic() - started_s - scene_s
+        library = planner.prepare_library(cache_dir,
                                           log=self.get_logger().info,
                                           should_stop=self._stop.is_set)
         report = library.report
         self.get_logger().info(
             f"motion library {report.key} from {report.source}: {report.motions} motions, "
             f"{report.direct_motions} pairs straight in joint space, {report.rrt_star_runs} RRT* "
-            f"runs, {report.time_s:.1f} s")
+            f"runs, {report.time_s:.1f} s (the scene took {scene_s:.1f} s, then the bins "
+            f"{waited_s:.1f} s more)")
         values = {"cache_key": report.key, "source": report.source,
                   "rrt_star_runs": report.rrt_star_runs, "motions": report.motions,
                   "direct_motions": report.direct_motions,

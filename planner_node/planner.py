@@ -97,17 +97,26 @@ class PlanResult:
 
 class MotionPlanner:
     def __init__(self, cell: CellDescription, settings: PlannerSettings = PlannerSettings(),
-                 bin_poses: dict[str, BinPose] | None = None):
+                 bin_poses: dict[str, BinPose] | None = None, cache_dir: str = ""):
+        """``cache_dir``: where the scene keeps the arm's self-collision matrix ("": none)."""
         self.cell = cell
         self.arm = cell.arm
         self.settings = settings
-        self.scene = PlanningScene(cell, bin_poses, settings.collision_padding_m)
+        self.scene = PlanningScene(cell, bin_poses, settings.collision_padding_m, cache_dir)
         self.velocity_limits = np.array(self.arm.velocity_limits_rad_s)
         self.acceleration_limits = np.array(self.arm.acceleration_limits_rad_s2)
         self.library: MotionLibrary | None = None
 
     def close(self) -> None:
         self.scene.close()
+
+    def place_bins(self, bin_poses: dict[str, BinPose]) -> None:
+        """Plan against the measured ``bin_poses`` from now on; before the library is prepared
+        (its motions and cache key are made for the bins as they are then)."""
+        if self.library is not None:
+            raise PlanningFailed("the bins moved after the motion library was prepared for "
+                                 "them: make a new planner")
+        self.scene.place_bins(bin_poses)
 
     # --- library ------------------------------------------------------------------------------
     def prepare_library(self, cache_dir: str, log=print, should_stop=None) -> MotionLibrary:

@@ -17,7 +17,10 @@ are not checked; the arm's base is mounted on the table, so that pair is not che
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+import json
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +31,7 @@ from cell_core.cell_bodies import create_bin, create_table, link_index_by_name, 
 from cell_core.description import BinPose, CellDescription, ObjectModel
 from cell_core.kinematics import ArmKinematics
 from cell_core.poses import xyz_quat_from_matrix
-from cell_core.robot_model import joint_position_limits, tool_link_names
+from cell_core.robot_model import arm_with_tool_urdf, joint_position_limits, tool_link_names
 
 BASE_LINK = -1
 NEVER_SAMPLES = 3000  # random configurations for the "never in collision" test
@@ -109,7 +112,9 @@ class PlanningScene:
     """Collision queries for one arm. Not thread-safe: one scene per planning thread."""
 
     def __init__(self, cell: CellDescription, bin_poses: dict[str, BinPose] | None = None,
-                 padding_m: float = 0.01):
+                 padding_m: float = 0.01, cache_dir: str = ""):
+        """``cache_dir``: where the arm's self-collision matrix is kept between starts (it
+        takes a second or two to sample; "" computes it every time)."""
         self.cell = cell
         self.arm = cell.arm
         self.padding_m = padding_m
@@ -129,7 +134,7 @@ class PlanningScene:
         self.attached: AttachedBody | None = None
         self._attached_id: int | None = None
         self.world_builds = 1  # how often the world was built (rebuilt: ``attach``)
-        self._self_pairs = self._checked_self_pairs()
+        self._self_pairs = self._cached_self_pairs(cache_dir)
 
     def _build_world(self) -> None:
         """The arm, the table and the bins, in an empty client; no held body yet."""
@@ -144,6 +149,23 @@ class PlanningScene:
         # Held bodies' collision shapes by shape: PyBullet frees a collision shape only on
         # resetSimulation, never on removeBody (bullet3 #2086, #3319), so each is made once.
         self._held_shapes: dict[tuple, int] = {}
+
+    def place_bins(self, bin_poses: dict[str, BinPose]) -> None:
+        """Move the named bins to ``bin_poses`` (measured ones: a scene is built with the
+        nominal bins while perception measures them, since its self-collision matrix takes a
+        second). The world is rebuilt, so nothing may be attached."""
+        unknown = set(bin_poses) - set(self.cell.bins)
+        if unknown:
+            raise ValueError(f"no bins named {sorted(unknown)} in the cell description (its "
+                             f"bins: {sorted(self.cell.bins)})")
+        if self.attached is not None:
+            raise ValueError(f"bins moved with {self.attached.name!r} attached; detach first")
+        if all(self.bin_poses[n] == p for n, p in bin_poses.items()):
+            return
+        self.bin_poses.update(bin_poses)
+        self.client.resetSimulation()
+        self._build_world()
+        self.world_builds += 1
 
     def close(self) -> None:
         self.client.disconnect()
@@ -198,6 +220,32 @@ class PlanningScene:
                                                         PARKED_XYZ_M)
 
     # --- queries ------------------------------------------------------------------------------
+    def _cached_self_pairs(self, cache_dir: str) -> list[tuple[int, int]]:
+        """``_checked_self_pairs``, from ``cache_dir`` when it holds them for this arm (its URDF
+        with the tool, its home and limits, the sampling): like MoveIt's SRDF, computed once."""
+        if not cache_dir:
+            return self._checked_self_pairs()
+        content = {"version": 1, "urdf_sha256": hashlib.sha256(
+            arm_with_tool_urdf(self.arm).encode()).hexdigest(),
+            "home": np.round(self.arm.home_positions_rad, 9).tolist(),
+            "limits": [self.lower_rad.round(9).tolist(), self.upper_rad.round(9).tolist()],
+            "samples": NEVER_SAMPLES, "margin_m": NEVER_MARGIN_M,
+            "links": [self._link_names[i] for i in sorted(self._link_names)]}
+        key = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:20]
+        path = os.path.join(cache_dir, f"self_collision_{key}.json")
+        try:
+            with open(path) as file:
+                return [(int(a), int(b)) for a, b in json.load(file)["pairs"]]
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # not there yet, or unreadable: computed (again) and written
+        pairs = self._checked_self_pairs()
+        os.makedirs(cache_dir, exist_ok=True)
+        partial = f"{path}.{os.getpid()}.tmp"
+        with open(partial, "w") as file:
+            json.dump({**content, "pairs": pairs}, file)
+        os.replace(partial, path)  # atomic: a planner starting beside this one reads all or none
+        return pairs
+
     def _checked_self_pairs(self) -> list[tuple[int, int]]:
         adjacent = set()
         for index in range(self.client.getNumJoints(self._arm_id)):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pybullet
 import pytest
@@ -445,6 +447,62 @@ def test_cache_key_follows_the_bin_poses(cell, tmp_path):
     other = second.prepare_library(str(tmp_path), log=lambda _: None).report
     second.close()
     assert other.key != report.key and other.source == "planned"
+
+
+def test_bins_placed_after_the_scene_is_built_plan_as_bins_given_at_its_start(cell, tmp_path):
+    """The planner node builds its scene with the nominal bins while perception's measured ones
+    are on their way, then places them: the same collisions and the same library as a planner
+    made with the measured bins, and not the nominal scene's."""
+    nominal = cell.bins["source"].nominal
+    moved = {"source": BinPose((nominal.center_xy_m[0] + 0.08, nominal.center_xy_m[1] - 0.05),
+                               nominal.yaw_rad + 0.3, nominal.inner_size_m)}
+    given = MotionPlanner(cell, PlannerSettings(library=SMALL_LIBRARY),
+                          {**moved, "target": cell.bins["target"].nominal})
+    placed = MotionPlanner(cell, PlannerSettings(library=SMALL_LIBRARY))
+    unmoved = PlanningScene(cell)
+    try:
+        with pytest.raises(ValueError, match="no bins named .'bench'."):
+            placed.place_bins({"bench": nominal})
+        placed.place_bins(moved)
+        rng = np.random.default_rng(3)
+        differs = 0
+        for _ in range(400):
+            q = rng.uniform(placed.scene.lower_rad, placed.scene.upper_rad)
+            hits = sorted(c.body_b for c in placed.scene.collisions(q, 0.0))
+            assert hits == sorted(c.body_b for c in given.scene.collisions(q, 0.0)), q
+            differs += hits != sorted(c.body_b for c in unmoved.collisions(q, 0.0))
+        assert differs > 0
+        key = placed.prepare_library(str(tmp_path), log=lambda _: None).report.key
+        assert key == given.prepare_library(str(tmp_path), log=lambda _: None).report.key
+        with pytest.raises(PlanningFailed, match="after the motion library was prepared"):
+            placed.place_bins(moved)
+    finally:
+        for closing in (given, placed, unmoved):
+            closing.close()
+
+
+def test_the_self_collision_matrix_is_sampled_once_and_read_from_the_cache_after(
+        cell, tmp_path, monkeypatch):
+    """A respawned planner answered 1.3-1.9 s later for sampling it again: it is kept in the
+    cache directory, read back as sampled, and sampled again when the file is unreadable."""
+    first = PlanningScene(cell, cache_dir=str(tmp_path))
+    sampled = list(first._self_pairs)
+    first.close()
+    (stored,) = tmp_path.glob("self_collision_*.json")
+    assert sampled and len(sampled) < len(first._link_names) ** 2
+
+    def sample_again(self):
+        raise AssertionError("sampled again with the matrix in the cache")
+    with monkeypatch.context() as patch:
+        patch.setattr(PlanningScene, "_checked_self_pairs", sample_again)
+        again = PlanningScene(cell, cache_dir=str(tmp_path))
+        assert again._self_pairs == sampled
+        again.close()
+    stored.write_text("{not json")
+    mended = PlanningScene(cell, cache_dir=str(tmp_path))
+    assert mended._self_pairs == sampled
+    mended.close()
+    assert json.loads(stored.read_text())["pairs"] == [list(p) for p in sampled]
 
 
 def test_a_library_build_asked_to_stop_stops_between_pairs_and_stores_nothing(cell, tmp_path):

@@ -213,6 +213,17 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
                     if at is not None and at >= respawned_s and (
                             first_work_s is None or at < first_work_s):
                         first_work_s, working_sim_s = at, min(answered)
+                if killed == "planner_node":
+                    # The same for the planner: its first answers may come before this probe
+                    # has discovered the respawned node's status publisher. The task's first
+                    # plan answered after the kill, placed on the wall clock by the joint
+                    # states' stamps, is its work (an answer from the killed one arrives
+                    # before the respawn, which is a second after the kill).
+                    answered = [a for _, a in report["planning"] if a > killed_sim_s]
+                    at = _monotonic_at(got["arm"], min(answered)) if answered else None
+                    if at is not None and at >= respawned_s and (
+                            first_work_s is None or at < first_work_s):
+                        first_work_s, working_sim_s = at, min(answered)
                 events = list(places.events)
             logs = {n: p.output() for n, p in nodes.items()}
         finally:
@@ -259,4 +270,6 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
           f"{len(fell_off_pile)} not in the target bin at the end; lost outside the restart's "
           f"window (before sim {killed_sim_s:.1f} s or after {recovered_sim_s:.1f} s): "
           f"{other_losses}")
-    assert resumed_s < RESUME_S, resumed_s
+    assert resumed_s < RESUME_S, (f"the run resumed {resumed_s:.2f} s after the respawned "
+                                  f"{killed} was up", context,
+                                  f"--- {killed} log:\n{logs[killed][-3000:]}")
