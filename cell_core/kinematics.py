@@ -7,6 +7,7 @@ evaluation compute the tool pose exactly as the simulated robot has it.
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass
 
@@ -62,11 +63,19 @@ def chain_joints(urdf_text: str, base_link: str, tip_link: str) -> list[ChainJoi
     return chain[::-1]
 
 
-def _axis_rotation(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues' formula for a unit axis (scipy's Rotation costs ~20x more per call)."""
+_EYE3 = np.eye(3)
+
+
+def _skew(axis: np.ndarray) -> np.ndarray:
     x, y, z = axis
-    skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + np.sin(angle_rad) * skew + (1.0 - np.cos(angle_rad)) * (skew @ skew)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _axis_rotation(skew: np.ndarray, skew_squared: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rodrigues' formula for a unit axis given by its skew matrix and that matrix squared
+    (made once per joint: FK runs in the planner's innermost loops, where scipy's Rotation cost
+    ~20x more per call and building these each time a third of FK)."""
+    return _EYE3 + math.sin(angle_rad) * skew + (1.0 - math.cos(angle_rad)) * skew_squared
 
 
 class ArmKinematics:
@@ -90,7 +99,8 @@ class ArmKinematics:
                 self._segments.append((offset, joint.axis))
                 offset = np.eye(4)
         self._tip_offset = offset
-        self._axes = [axis for _, axis in self._segments]
+        self._axes = np.array([axis for _, axis in self._segments])
+        self._rodrigues = [(_skew(axis), _skew(axis) @ _skew(axis)) for axis in self._axes]
 
     @property
     def dof(self) -> int:
@@ -100,11 +110,12 @@ class ArmKinematics:
         """World pose of each movable joint's frame, and the tool pose."""
         pose = self._base_pose_world
         joint_frames = []
-        for (offset, axis), angle in zip(self._segments, positions_rad, strict=True):
+        for (offset, _), (skew, skew_squared), angle in zip(
+                self._segments, self._rodrigues, positions_rad, strict=True):
             pose = pose @ offset
             joint_frames.append(pose)
             rotated = pose.copy()
-            rotated[:3, :3] = pose[:3, :3] @ _axis_rotation(axis, angle)
+            rotated[:3, :3] = pose[:3, :3] @ _axis_rotation(skew, skew_squared, float(angle))
             pose = rotated
         return joint_frames, pose @ self._tip_offset
 
@@ -122,9 +133,9 @@ class ArmKinematics:
         """(6, dof) geometric Jacobian of the tool frame origin in world axes (linear rows
         first, then angular), and T_world_tool."""
         joint_frames, tool = self._frames(np.asarray(positions_rad, dtype=float))
-        jacobian = np.zeros((6, len(joint_frames)))
-        for column, (frame, axis) in enumerate(zip(joint_frames, self._axes, strict=True)):
-            axis_world = frame[:3, :3] @ axis
-            jacobian[:3, column] = np.cross(axis_world, tool[:3, 3] - frame[:3, 3])
-            jacobian[3:, column] = axis_world
+        frames = np.array(joint_frames)
+        axes_world = np.einsum("nij,nj->ni", frames[:, :3, :3], self._axes)
+        jacobian = np.empty((6, len(joint_frames)))
+        jacobian[:3] = np.cross(axes_world, tool[:3, 3] - frames[:, :3, 3]).T
+        jacobian[3:] = axes_world.T
         return jacobian, tool

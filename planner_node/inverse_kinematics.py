@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from cell_core.errors import CellError
 from cell_core.kinematics import ArmKinematics
+from cell_core.poses import rotvec_from_rotation
 
 
 class IkFailure(CellError):
@@ -38,7 +38,7 @@ class IkSettings:
 def pose_error(target_world: np.ndarray, current_world: np.ndarray) -> np.ndarray:
     """(6,) twist-like error: position [m] then rotation vector [rad], world axes."""
     position = target_world[:3, 3] - current_world[:3, 3]
-    rotation = Rotation.from_matrix(target_world[:3, :3] @ current_world[:3, :3].T).as_rotvec()
+    rotation = rotvec_from_rotation(target_world[:3, :3] @ current_world[:3, :3].T)
     return np.concatenate([position, rotation])
 
 

@@ -17,6 +17,7 @@ are not checked; the arm's base is mounted on the table, so that pair is not che
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -120,6 +121,15 @@ class PlanningScene:
         self.padding_m = padding_m
         self.kinematics = ArmKinematics(self.arm)
         self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        # The calls of every collision check, bound to this client once: BulletClient makes a
+        # partial per call, a fifth of a check's time (the client's id stays through resets).
+        client_id = self.client._client
+        self._closest_points = functools.partial(pybullet.getClosestPoints,
+                                                 physicsClientId=client_id)
+        self._reset_joints = functools.partial(pybullet.resetJointStatesMultiDof,
+                                               physicsClientId=client_id)
+        self._reset_base = functools.partial(pybullet.resetBasePositionAndOrientation,
+                                             physicsClientId=client_id)
         self.bin_poses = dict(bin_poses or {n: b.nominal for n, b in cell.bins.items()})
         self._build_world()
         limits = np.array(joint_position_limits(self.arm))
@@ -176,8 +186,11 @@ class PlanningScene:
         return bool(np.all(q >= self.lower_rad) and np.all(q <= self.upper_rad))
 
     def _set_positions(self, positions_rad) -> None:
-        for index, value in zip(self._joint_indices, positions_rad, strict=True):
-            self.client.resetJointState(self._arm_id, index, float(value))
+        values = [[float(v)] for v in positions_rad]
+        if len(values) != len(self._joint_indices):
+            raise ValueError(f"{len(values)} joint positions for {len(self._joint_indices)} "
+                             "joints")
+        self._reset_joints(self._arm_id, self._joint_indices, values)
         if self._attached_id is not None:
             tool = self.kinematics.tool_pose_world(positions_rad)
             centre = tool.copy()
@@ -187,7 +200,7 @@ class PlanningScene:
                 centre[:3, :3] = tool[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0],
                                                           [0.0, 0.0, 1.0]])
             xyz, quat = xyz_quat_from_matrix(centre)
-            self.client.resetBasePositionAndOrientation(self._attached_id, xyz, quat)
+            self._reset_base(self._attached_id, xyz, quat)
 
     def attach(self, body: AttachedBody | None) -> None:
         """Hang ``body`` from the tool (None: nothing held). Cheap when it is unchanged. A
@@ -260,7 +273,7 @@ class PlanningScene:
         for a, b in itertools.combinations(links, 2):
             if frozenset((a, b)) in adjacent:
                 continue
-            if self.client.getClosestPoints(self._arm_id, self._arm_id, 0.0, a, b):
+            if self._closest_points(self._arm_id, self._arm_id, 0.0, a, b):
                 continue  # touching at home: by design (the ACM's "default" collisions)
             candidates.append((a, b))
         rng = np.random.default_rng(0)  # deterministic: the same matrix on every start
@@ -268,7 +281,7 @@ class PlanningScene:
         for _ in range(NEVER_SAMPLES):
             self._set_positions(rng.uniform(self.lower_rad, self.upper_rad))
             for pair in candidates:
-                if pair not in near and self.client.getClosestPoints(
+                if pair not in near and self._closest_points(
                         self._arm_id, self._arm_id, NEVER_MARGIN_M, *pair):
                     near.add(pair)
         return [pair for pair in candidates if pair in near]
@@ -282,9 +295,9 @@ class PlanningScene:
         padding = self.padding_m if padding_m is None else padding_m
         self._set_positions(positions_rad)
         found: list[Collision] = []
-        client, arm = self.client, self._arm_id
+        closest, arm = self._closest_points, self._arm_id
         for name, body in self._obstacles.items():
-            for point in client.getClosestPoints(arm, body, padding):
+            for point in closest(arm, body, padding):
                 if point[3] == BASE_LINK and name == "table":
                     continue  # the arm is mounted on the table
                 found.append(Collision(self._link_names[point[3]], name, point[8]))
@@ -293,17 +306,17 @@ class PlanningScene:
         if self._attached_id is not None:
             held = f"held {self.attached.name}"
             for name, body in self._obstacles.items():
-                for point in client.getClosestPoints(self._attached_id, body, padding):
+                for point in closest(self._attached_id, body, padding):
                     found.append(Collision(held, name, point[8]))
                     if first_only:
                         return found
-            for point in client.getClosestPoints(self._attached_id, arm, padding):
+            for point in closest(self._attached_id, arm, padding):
                 if point[4] not in self._tool_links:
                     found.append(Collision(held, self._link_names[point[4]], point[8]))
                     if first_only:
                         return found
         for a, b in self._self_pairs:  # the arm's own links: MoveIt pads these by nothing
-            for point in client.getClosestPoints(arm, arm, min(padding, SELF_PADDING_M), a, b):
+            for point in closest(arm, arm, min(padding, SELF_PADDING_M), a, b):
                 found.append(Collision(self._link_names[a], self._link_names[b], point[8]))
                 if first_only:
                     return found
