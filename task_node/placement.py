@@ -29,7 +29,10 @@ fell out of the bin. Then: an object set on the pile (not the floor) that will s
 goes no nearer a wall than ``high_wall_margin_m`` where any spot allows it (a can and a jar let go
 on a pile above the rim against the -x wall, where the fill starts, rolled off over it). On the
 floor the walls hold it: a tall box stood upright goes against them, not into the middle, where it
-cut the floor into pieces too small for a shoe box.
+cut the floor into pieces too small for a shoe box; and an object that will stand above the rim is
+lined up with the bin's length or width (within ``ASKEW_DEG``) before the cup's turn is spared: a
+cereal box let go on its end 35 deg askew stood clear of the walls, and the shoe box after it found
+no floor wide enough, went onto its top and fell out of the bin.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ MIN_CARRIED_SHARE = 0.3  # ... and an object carried by fewer of its cells than 
 BELOW_RIM_TOLERANCE_M = 0.02  # a top this far above the rim still counts as under it [m]
 TOP_ROUND_M = 0.03  # tops above the rim this close count as equally high [m]
 ASTRIDE = 0.9  # a cell whose centre is within this share of its half width of an axis is on both
+ASKEW_DEG = 5.0  # a footprint turned less than this from the bin's axes counts as lined up
 
 
 @dataclass(frozen=True)
@@ -134,10 +138,16 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
         # which clears the rim and no more).
         above_rim = highest + height_m > unseen_z_m + BELOW_RIM_TOLERANCE_M
         top_above = np.where(above_rim, np.round((highest + height_m) / TOP_ROUND_M), 0.0)
+        # Standing above the rim, lined up with the bin before the cup's turn is spared: a
+        # cereal box let go on its end 35 deg askew (no turn: the supports were alike) stood
+        # clear of the walls and cut the floor in two; the shoe box after it found no floor
+        # wide enough, went onto the cereal box's top and fell out of the bin.
+        askew = np.where(above_rim, np.floor(np.degrees(_askew_rad(axis_x)) / ASKEW_DEG), 0.0)
         keys = np.stack([above_rim.astype(float), top_above, tilts.astype(float),
                          spills.astype(float),
                          np.round(highest / SUPPORT_ROUND_M),
                          np.round((highest - mean) / SUPPORT_ROUND_M),
+                         askew,
                          np.full(len(spots), round(abs(turn), 3)),
                          np.round((spots[:, 0] - reach_x + half_l) / FILL_ROUND_M),
                          np.round((spots[:, 1] - reach_y + half_w) / FILL_ROUND_M),
@@ -204,6 +214,13 @@ def _tilts(under, cell_tops, highest, along_x, along_y, half_cell_m: float) -> n
             sides = sides & np.any(carried & (sign_x * along_x > -ASTRIDE * half_cell_m)
                                    & (sign_y * along_y > -ASTRIDE * half_cell_m), axis=1)
     return ~sides | (share < MIN_CARRIED_SHARE)
+
+
+def _askew_rad(axis_bin: np.ndarray) -> float:
+    """How far a footprint whose x axis is ``axis_bin`` (bin xy) is turned from lying along the
+    bin's length or width: 0 to pi/4."""
+    angle = float(np.arctan2(axis_bin[1], axis_bin[0])) % (np.pi / 2)
+    return min(angle, np.pi / 2 - angle)
 
 
 def footprint_axis_world(tool_world: np.ndarray, yaw_in_tool_rad: float) -> np.ndarray:

@@ -232,6 +232,26 @@ def test_an_object_that_will_stand_above_the_rim_keeps_away_from_the_walls():
     assert big is not None
 
 
+def test_an_object_that_will_stand_above_the_rim_is_lined_up_with_the_bin_against_a_wall():
+    """Seed 8: a cereal box held 35 deg askew to the bin was let go on its end unturned (turning
+    costs time, and every floor spot was alike), clear of the walls; the shoe box after it found
+    no floor wide enough and fell off its top. Standing above the rim it is turned in line with
+    the bin and set against the walls; one that stays under the rim is still not turned."""
+    floor = grid(np.full((10, 8), FLOOR_M), centre=(0.0, 0.0))
+    slots = {"above_target": tool_over(0.0, 0.0, np.radians(35.0))}
+    tall = choose_place(floor, [], slots, (0.187, 0.126), INNER_M, 0.02, 0.5, RIM_M,
+                        height_m=0.213, high_wall_margin_m=0.06)
+    angle = np.degrees(np.arctan2(tall.x_axis_world[1], tall.x_axis_world[0])) % 90.0
+    assert min(angle, 90.0 - angle) < 1.0 and abs(np.degrees(tall.turn_rad)) > 30.0, angle
+    local = np.abs(in_bin(tall, floor))
+    half = sorted((0.187 / 2, 0.126 / 2), reverse=bool(abs(tall.x_axis_world[0]) > 0.5))
+    assert min(INNER_M[0] / 2 - local[0] - half[0], INNER_M[1] / 2 - local[1] - half[1]) \
+        == pytest.approx(0.02, abs=0.011), local
+    short = choose_place(floor, [], slots, (0.187, 0.126), INNER_M, 0.02, 0.5, RIM_M,
+                         height_m=0.05, high_wall_margin_m=0.06)
+    assert short.turn_rad == 0.0
+
+
 @pytest.mark.parametrize("tool_yaw_deg, footprint_yaw_deg", [(30, 0), (-50, 0), (10, 25)])
 def test_the_turn_chosen_lays_the_footprint_where_the_cup_turned_by_it_puts_it(
         tool_yaw_deg, footprint_yaw_deg):
