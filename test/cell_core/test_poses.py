@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
 from cell_core.poses import quat_from_rotation, rotvec_from_rotation, xyz_quat_from_matrix
@@ -14,21 +13,21 @@ EDGES = [np.zeros(3), [1e-9, 0, 0], [0, 2e-4, 0], [np.pi, 0, 0], [0, np.pi, 0], 
          np.pi * np.array([1, 1, 1]) / np.sqrt(3), [0, np.pi - 1e-7, 0], [0.4, -2.9, 1.1]]
 
 
-@pytest.mark.parametrize("rotation", list(Rotation.random(500, random_state=4)) +
-                         [Rotation.from_rotvec(v) for v in EDGES])
-def test_quaternion_and_rotation_vector_of_one_matrix_agree_with_scipy(rotation):
-    matrix = rotation.as_matrix()
-    q = quat_from_rotation(matrix)
-    assert q[3] >= 0.0 and np.isclose(np.linalg.norm(q), 1.0)
-    reference = rotation.as_quat()
-    assert min(np.abs(q - reference).max(), np.abs(q + reference).max()) < 1e-12
-    v = rotvec_from_rotation(matrix)
-    expected = rotation.as_rotvec()
-    assert np.linalg.norm(v) <= np.pi + 1e-12
-    if np.linalg.norm(expected) > np.pi - 1e-6:  # a half turn: +axis and -axis are one rotation
-        assert np.allclose(Rotation.from_rotvec(v).as_matrix(), matrix, atol=1e-9)
-    else:
-        assert np.abs(v - expected).max() < 1e-9
+def test_quaternion_and_rotation_vector_of_one_matrix_agree_with_scipy():
+    for rotation in list(Rotation.random(500, random_state=4)) + [
+            Rotation.from_rotvec(v) for v in EDGES]:
+        matrix = rotation.as_matrix()
+        q = quat_from_rotation(matrix)
+        assert q[3] >= 0.0 and np.isclose(np.linalg.norm(q), 1.0), rotation.as_rotvec()
+        reference = rotation.as_quat()
+        assert min(np.abs(q - reference).max(), np.abs(q + reference).max()) < 1e-12, q
+        v = rotvec_from_rotation(matrix)
+        expected = rotation.as_rotvec()
+        assert np.linalg.norm(v) <= np.pi + 1e-12, v
+        if np.linalg.norm(expected) > np.pi - 1e-6:  # a half turn: +axis and -axis are one
+            assert np.allclose(Rotation.from_rotvec(v).as_matrix(), matrix, atol=1e-9), v
+        else:
+            assert np.abs(v - expected).max() < 1e-9, (v, expected)
 
 
 def test_a_pose_gives_its_translation_and_quaternion():
