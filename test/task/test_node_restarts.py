@@ -197,6 +197,7 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
                     moved = _moved_again(got["arm"], respawned_s)
                     if moved is not None and (first_work_s is None or moved[0] < first_work_s):
                         first_work_s, working_sim_s = moved
+                answered = []  # sim s: the task's record of the respawned node's answers
                 if killed == "perception_node":
                     # Its status is published once it answers: this probe may discover the
                     # new publisher seconds after that (in one suite run it first heard the
@@ -209,10 +210,6 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
                     answered = [answered_at[d[0]] for d in report["detections"]
                                 if d[1] is not None and d[1] > killed_sim_s
                                 and d[2] != "error" and d[0] in answered_at]
-                    at = _monotonic_at(got["arm"], min(answered)) if answered else None
-                    if at is not None and at >= respawned_s and (
-                            first_work_s is None or at < first_work_s):
-                        first_work_s, working_sim_s = at, min(answered)
                 if killed == "planner_node":
                     # The same for the planner: its first answers may come before this probe
                     # has discovered the respawned node's status publisher. The task's first
@@ -220,10 +217,10 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
                     # states' stamps, is its work (an answer from the killed one arrives
                     # before the respawn, which is a second after the kill).
                     answered = [a for _, a in report["planning"] if a > killed_sim_s]
-                    at = _monotonic_at(got["arm"], min(answered)) if answered else None
-                    if at is not None and at >= respawned_s and (
-                            first_work_s is None or at < first_work_s):
-                        first_work_s, working_sim_s = at, min(answered)
+                at = _monotonic_at(got["arm"], min(answered)) if answered else None
+                if at is not None and at >= respawned_s and (
+                        first_work_s is None or at < first_work_s):
+                    first_work_s, working_sim_s = at, min(answered)
                 events = list(places.events)
             logs = {n: p.output() for n, p in nodes.items()}
         finally:
