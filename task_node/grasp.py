@@ -162,3 +162,24 @@ def top_z_m(seen: SeenObject) -> float:
     """World z of the seen object's highest corner [m]."""
     reach = 0.5 * np.abs(seen.pose_world[2, :3]) @ seen.size_m
     return float(seen.pose_world[2, 3] + reach)
+
+
+def resting_footprint_m(seen: SeenObject) -> tuple[float, float]:
+    """The seen object's extents across its axis nearest the world's z, longest first: its
+    outline seen from above as it lies, and as it will lie set down by the face it is
+    picked from [m]."""
+    up = int(np.argmax(np.abs(seen.pose_world[2, :3])))
+    across = sorted((float(v) for i, v in enumerate(seen.size_m) if i != up), reverse=True)
+    return across[0], across[1]
+
+
+def largest_footprint_m(objects: list[SeenObject],
+                        margin_m: float = 0.02) -> tuple[float, float] | None:
+    """The largest (by area) of ``resting_footprint_m`` over ``objects``, grown by ``margin_m``
+    (held, its outline about the cup is ``footprint_in_tool``'s: a margin larger, more where the
+    cup is off its centre); None for none."""
+    footprints = [resting_footprint_m(seen) for seen in objects]
+    if not footprints:
+        return None
+    length, width = max(footprints, key=lambda f: f[0] * f[1])
+    return length + margin_m, width + margin_m

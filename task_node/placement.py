@@ -5,7 +5,9 @@ since that look, is the pile. A held object's footprint (the box it fills in too
 above: a rectangle turned as the tool is over the slot it arrives at) is tried at every position,
 on a 1 cm lattice, where it lies wholly inside the bin's walls with a margin and within ``reach_m``
 of a slot (the planner's precomputed configurations over the target bin, from which the lowering
-runs straight, diagonally if need be). The spot kept is the lowest support, then the flattest
+runs straight, diagonally if need be). The spot kept is the lowest support, then one that leaves
+room on the floor for the largest object still in the source bin (``keep_free_m``: a tea box set
+down across the bin left no floor for the shoe box, which went onto it askew), then the flattest
 (least difference between the highest and the mean top under the footprint), then the least turn of
 the cup (it turns on the way down to line the footprint up with the bin's length or width where
 that gives a lower or flatter support: a large box held askew fits only lined up), then the one
@@ -79,7 +81,8 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
                  footprint_m: tuple[float, float], inner_size_m: tuple[float, float],
                  wall_margin_m: float, reach_m: float, unseen_z_m: float,
                  height_m: float = 0.0, high_wall_margin_m: float = 0.0,
-                 footprint_yaw_rad: float = 0.0) -> PlaceChoice | None:
+                 footprint_yaw_rad: float = 0.0,
+                 keep_free_m: tuple[float, float] | None = None) -> PlaceChoice | None:
     """The best spot for a footprint of ``footprint_m`` (its extents along its own axes, the
     first ``footprint_yaw_rad`` from the tool's x about the tool's z: the held object's own
     outline, not its bounding box in tool axes, which for a box held askew is far larger) in the
@@ -87,14 +90,25 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
     width). ``slots_world``: slot name -> the tool's pose there (4x4, world). Cells the camera
     did not see count as ``unseen_z_m`` (the rim: nothing known). An object ``height_m`` tall
     set on the pile whose top would stand above ``unseen_z_m`` avoids spots nearer a wall than
-    ``high_wall_margin_m``. None when the footprint fits nowhere (larger than the bin less
-    its margins)."""
+    ``high_wall_margin_m``. ``keep_free_m``: the footprint of an object still to come (the
+    largest left in the source bin); of spots on equally low supports, those that leave it
+    room on the floor come first. None when the footprint fits nowhere (larger than the bin
+    less its margins)."""
     to_bin, centre = _bin_frame(heights)
     cells = _cell_centres_bin(heights)
     tops, unknown = _tops_with(heights, cells, let_go, to_bin, centre, unseen_z_m)
     cell_tops, unknown = tops.ravel(), unknown.ravel()
     floor_z = float(np.min(cell_tops))  # the lowest seen: the floor, or the pile's lowest
     half_l, half_w = inner_size_m[0] / 2 - wall_margin_m, inner_size_m[1] / 2 - wall_margin_m
+    # The floor left free for the object still to come: cells on the floor, wholly inside the
+    # walls' margins.
+    free_floor = (cell_tops <= floor_z + ON_PILE_M) & (
+        np.abs(cells[:, 0]) <= half_l - heights.cell_m / 2 + 1e-9) & (
+        np.abs(cells[:, 1]) <= half_w - heights.cell_m / 2 + 1e-9)
+    keep_cells = None
+    if keep_free_m is not None and _fits(free_floor[None, :], heights.top_z_m.shape,
+                                         keep_free_m, heights.cell_m)[0]:
+        keep_cells = keep_free_m  # where it no longer fits, it is not kept free
     best, best_key = None, None
     for name, tool_world, turn in _turned_slots(slots_world, to_bin, footprint_yaw_rad):
         slot_bin = to_bin @ (tool_world[:2, 3] - centre)
@@ -143,9 +157,15 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
         # clear of the walls and cut the floor in two; the shoe box after it found no floor
         # wide enough, went onto the cereal box's top and fell out of the bin.
         askew = np.where(above_rim, np.floor(np.degrees(_askew_rad(axis_x)) / ASKEW_DEG), 0.0)
+        # Room kept on the floor for the largest object still to come: a tea box set down
+        # across the middle of the bin left no floor wide enough for the shoe box, which went
+        # onto it askew, and the next objects onto the shoe box, a pile high above the rim.
+        crowds = np.zeros(len(spots), dtype=bool) if keep_cells is None else ~_fits(
+            free_floor[None, :] & ~under, heights.top_z_m.shape, keep_cells, heights.cell_m)
         keys = np.stack([above_rim.astype(float), top_above, tilts.astype(float),
                          spills.astype(float),
                          np.round(highest / SUPPORT_ROUND_M),
+                         crowds.astype(float),
                          np.round((highest - mean) / SUPPORT_ROUND_M),
                          askew,
                          np.full(len(spots), round(abs(turn), 3)),
@@ -214,6 +234,25 @@ def _tilts(under, cell_tops, highest, along_x, along_y, half_cell_m: float) -> n
             sides = sides & np.any(carried & (sign_x * along_x > -ASTRIDE * half_cell_m)
                                    & (sign_y * along_y > -ASTRIDE * half_cell_m), axis=1)
     return ~sides | (share < MIN_CARRIED_SHARE)
+
+
+def _fits(free: np.ndarray, shape: tuple[int, int], size_m: tuple[float, float],
+          cell_m: float) -> np.ndarray:
+    """Per row of ``free`` (cells, in the grid's ``shape`` row major): a rectangle of
+    ``size_m`` lined up with the bin's length or width lies wholly on free cells."""
+    rows, cols = shape
+    masks = free.reshape(-1, rows, cols).astype(np.int32)
+    summed = np.zeros((masks.shape[0], rows + 1, cols + 1), dtype=np.int32)
+    summed[:, 1:, 1:] = masks.cumsum(axis=1).cumsum(axis=2)
+    fits = np.zeros(masks.shape[0], dtype=bool)
+    along = [int(np.ceil(extent / cell_m - 0.1)) for extent in size_m]
+    for n_x, n_y in (along, along[::-1]):
+        if n_x > rows or n_y > cols:
+            continue
+        window = (summed[:, n_x:, n_y:] - summed[:, :-n_x or None, n_y:]
+                  - summed[:, n_x:, :-n_y or None] + summed[:, :-n_x or None, :-n_y or None])
+        fits |= np.any(window == n_x * n_y, axis=(1, 2))
+    return fits
 
 
 def _askew_rad(axis_bin: np.ndarray) -> float:

@@ -43,6 +43,7 @@ from task_node.grasp import (
     footprint_in_tool,
     held_box_in_tool,
     keep_yaw,
+    largest_footprint_m,
     object_at,
     top_z_m,
     toward_vertical,
@@ -541,8 +542,11 @@ class BinTransferProgram:
             # Where it goes: async, chosen while the arm descends (before it, the choice kept
             # the arm waiting up to 0.2 s), from the target's latest look if it is in by then;
             # sequential, before the descend, as all its planning is.
+            # Floor kept free for the largest object still in the source bin (as last seen).
+            keep_free_m = largest_footprint_m(
+                [other for other in detection.objects if other is not seen])
             choose = functools.partial(self._choose_spot, record, named, box, footprint, seen,
-                                       chosen)
+                                       chosen, keep_free_m)
             if settings.mode != "async":
                 started = io.now_s()
                 choose()
@@ -1021,25 +1025,28 @@ class BinTransferProgram:
         return ahead
 
     # --- placing ----------------------------------------------------------------------------
-    def _choose_spot(self, record, named, box, footprint, seen, chosen: list) -> None:
+    def _choose_spot(self, record, named, box, footprint, seen, chosen: list,
+                     keep_free_m=None) -> None:
         """Where the object held in ``box`` goes (``_place_spot``, from the target's latest
         look if it is in), appended to ``chosen`` and written in the record."""
         self._check_placement(wait=False)
-        spot = self._place_spot(named, box, footprint)
+        spot = self._place_spot(named, box, footprint, keep_free_m)
         chosen.append(spot)
         record.place_spot = "{} {:+.3f} {:+.3f} turn {:+.0f} deg support {}; held {}; {} let " \
-            "go since the target's last look".format(
+            "go since the target's last look; floor kept for {}".format(
                 spot.slot, *spot.xy_world, math.degrees(spot.turn_rad),
                 "unknown" if spot.support_z_m is None else f"{spot.support_z_m:.3f}",
                 "{:.3f} x {:.3f} x {:.3f} m".format(*footprint[:2], box[2]) if seen
-                else "unmeasured", len(self._unseen_placements))
+                else "unmeasured", len(self._unseen_placements),
+                "none" if keep_free_m is None else "{:.3f} x {:.3f} m".format(*keep_free_m))
 
-    def _place_spot(self, named, box, footprint=None) -> PlaceChoice:
+    def _place_spot(self, named, box, footprint=None, keep_free_m=None) -> PlaceChoice:
         """Where the object held in ``box`` (extents in tool axes; ``footprint`` its outline:
         length, width, yaw from the tool's x; None: the box's) goes: task_node.placement's
         lowest, flattest spot inside the walls on the pile the target camera last saw plus what
-        was let go since. Before the first look, over the slot under which the least footprint
-        was placed (no pile height known)."""
+        was let go since, leaving room on the floor for ``keep_free_m`` where it can. Before
+        the first look, over the slot under which the least footprint was placed (no pile
+        height known)."""
         slots = sorted(n for n in named if n.startswith("above_target"))
         settings = self.settings
         footprint = footprint or (box[0], box[1], 0.0)
@@ -1050,7 +1057,7 @@ class BinTransferProgram:
                 settings.target_inner_size_m, settings.place_wall_margin_m,
                 settings.place_reach_m, settings.target_rim_z_m, height_m=box[2],
                 high_wall_margin_m=settings.place_high_wall_margin_m,
-                footprint_yaw_rad=footprint[2])
+                footprint_yaw_rad=footprint[2], keep_free_m=keep_free_m)
             if choice is not None:
                 return choice
         slot = min(slots, key=lambda n: self._placed_area.get(n, 0.0))

@@ -323,3 +323,42 @@ def test_the_lowering_goes_over_the_spot_first_where_its_line_from_the_slot_meet
     # pile, knocked out of the bin by the next object's line down to the floor beside it).
     let_go = [LetGo(1, np.array([0.0, 0.0]), np.array([1.0, 0.0]), (0.08, 0.32), 0.3)]
     assert over(grid(np.full((10, 8), FLOOR_M), centre=(0.0, 0.0)), let_go) >= 0.3 + 0.04
+
+
+def test_room_is_kept_on_the_floor_for_the_largest_object_still_in_the_source_bin():
+    """Seed 1: with a cereal box standing at the -x wall, the tea box went beside it across the
+    bin, the floor left was too short for the shoe box, and the shoe box went onto the tea box
+    askew, and the next objects onto it. Keeping the shoe box's footprint free, the tea box is
+    turned along the bin beside the cereal box, and the shoe box goes onto the floor after it."""
+    inner = (0.40, 0.28)
+    top = np.full((20, 14), FLOOR_M)  # 2 cm cells, as the target camera's grid
+    top[0:4, 0:7] = 0.21  # the cereal box standing in the -x, -y corner
+    heights = HeightGrid((0.0, 0.0), 0.0, 0.02, top)
+    slots = {"above_target": tool_over(0.0, 0.0, np.radians(90.0))}  # the tea box across
+    shoe_m = (0.25, 0.15)
+
+    def shoe_after_tea(keep_free_m):
+        tea = choose_place(heights, [], slots, (0.15, 0.075), inner, 0.02, 0.5, RIM_M,
+                           height_m=0.06, keep_free_m=keep_free_m)
+        assert tea.support_z_m == pytest.approx(FLOOR_M)
+        let_go = [LetGo(0, tea.xy_world, tea.x_axis_world, (0.15, 0.075), FLOOR_M + 0.06)]
+        return choose_place(heights, let_go, slots, shoe_m, inner, 0.02, 0.5, RIM_M,
+                            height_m=0.10)
+    assert shoe_after_tea(shoe_m).support_z_m == pytest.approx(FLOOR_M)
+    assert shoe_after_tea(None).support_z_m > FLOOR_M + 0.02  # not kept free: on the tea box
+    # A footprint that no longer fits on the floor anyway changes nothing.
+    assert shoe_after_tea((0.5, 0.3)).support_z_m > FLOOR_M + 0.02
+
+
+def test_the_largest_footprint_left_is_each_objects_outline_as_it_lies():
+    from scipy.spatial.transform import Rotation
+
+    from task_node.grasp import SeenObject, largest_footprint_m, resting_footprint_m
+
+    standing = SeenObject("cereal_box", np.eye(4), np.array([0.20, 0.14, 0.05]), False)
+    standing.pose_world[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    assert resting_footprint_m(standing) == pytest.approx((0.14, 0.05))
+    lying = SeenObject("tea_box", np.eye(4), np.array([0.08, 0.14, 0.06]), False)
+    assert resting_footprint_m(lying) == pytest.approx((0.14, 0.08))
+    assert largest_footprint_m([standing, lying], margin_m=0.02) == pytest.approx((0.16, 0.10))
+    assert largest_footprint_m([]) is None
