@@ -37,9 +37,19 @@ def _record_frames(ros_context, domain_id, directory) -> str:
                 probe.subscribe_camera(camera)
             probe.wait_for(lambda: probe.get("source_camera/depth") and probe.get(
                 "target_camera/depth"), 90.0, "frames from both cameras")
+            # The recorder finds topics on a 0.5 s timer, after its own start: on a loaded
+            # machine (a CI suite) it had not subscribed to the cameras within the 2 s below,
+            # the recording held no complete frame, and the mock refused it. Subscribed when
+            # it and this probe are both counted.
+            topics = [f"/{camera}/{topic}" for camera in ("source_camera", "target_camera")
+                      for topic in ("color/image_raw", "aligned_depth_to_color/image_raw",
+                                    "color/camera_info")]
+            probe.wait_for(lambda: all(probe.node.count_subscribers(t) >= 2 for t in topics),
+                           60.0, "the recorder's subscriptions to every camera topic")
             probe.wait_sim_time(2.0)  # a few frames each
         except TimeoutError as error:
-            raise AssertionError(f"{error}\n{sim.output()[-2000:]}") from error
+            raise AssertionError(f"{error}\n{sim.output()[-2000:]}\n"
+                                 f"{recorder.output()[-2000:]}") from error
         finally:
             probe.close()
         assert stop_process(recorder) == 0, recorder.output()[-2000:]
