@@ -539,12 +539,13 @@ class BinTransferProgram:
             transfer_key = None  # a raised lift's transfer starts where that lift ends
             self._enter(Phase.DESCEND, record)
             io.set_suction(True)
+            # Room kept on the target's floor for the largest object still in the source bin,
+            # as this pick's look saw it (the held object left out).
+            keep_free_m = largest_footprint_m(
+                [other for other in detection.objects if other is not seen])
             # Where it goes: async, chosen while the arm descends (before it, the choice kept
             # the arm waiting up to 0.2 s), from the target's latest look if it is in by then;
             # sequential, before the descend, as all its planning is.
-            # Floor kept free for the largest object still in the source bin (as last seen).
-            keep_free_m = largest_footprint_m(
-                [other for other in detection.objects if other is not seen])
             choose = functools.partial(self._choose_spot, record, named, box, footprint, seen,
                                        chosen, keep_free_m)
             if settings.mode != "async":
