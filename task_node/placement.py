@@ -101,14 +101,14 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
     floor_z = float(np.min(cell_tops))  # the lowest seen: the floor, or the pile's lowest
     half_l, half_w = inner_size_m[0] / 2 - wall_margin_m, inner_size_m[1] / 2 - wall_margin_m
     # The floor left free for the object still to come: cells on the floor, wholly inside the
-    # walls' margins.
-    free_floor = (cell_tops <= floor_z + ON_PILE_M) & (
-        np.abs(cells[:, 0]) <= half_l - heights.cell_m / 2 + 1e-9) & (
-        np.abs(cells[:, 1]) <= half_w - heights.cell_m / 2 + 1e-9)
-    keep_cells = None
-    if keep_free_m is not None and _fits(free_floor[None, :], heights.top_z_m.shape,
-                                         keep_free_m, heights.cell_m)[0]:
-        keep_cells = keep_free_m  # where it no longer fits, it is not kept free
+    # walls' margins. Where it no longer fits there, it is not kept free.
+    keep_m, free_floor = None, None
+    if keep_free_m is not None:
+        free_floor = (cell_tops <= floor_z + ON_PILE_M) & (
+            np.abs(cells[:, 0]) <= half_l - heights.cell_m / 2 + 1e-9) & (
+            np.abs(cells[:, 1]) <= half_w - heights.cell_m / 2 + 1e-9)
+        if _fits(free_floor[None, :], heights.top_z_m.shape, keep_free_m, heights.cell_m)[0]:
+            keep_m = keep_free_m
     best, best_key = None, None
     for name, tool_world, turn in _turned_slots(slots_world, to_bin, footprint_yaw_rad):
         slot_bin = to_bin @ (tool_world[:2, 3] - centre)
@@ -160,8 +160,8 @@ def choose_place(heights: HeightGrid, let_go: list[LetGo], slots_world: dict[str
         # Room kept on the floor for the largest object still to come: a tea box set down
         # across the middle of the bin left no floor wide enough for the shoe box, which went
         # onto it askew, and the next objects onto the shoe box, a pile high above the rim.
-        crowds = np.zeros(len(spots), dtype=bool) if keep_cells is None else ~_fits(
-            free_floor[None, :] & ~under, heights.top_z_m.shape, keep_cells, heights.cell_m)
+        crowds = np.zeros(len(spots), dtype=bool) if keep_m is None else ~_fits(
+            free_floor[None, :] & ~under, heights.top_z_m.shape, keep_m, heights.cell_m)
         keys = np.stack([above_rim.astype(float), top_above, tilts.astype(float),
                          spills.astype(float),
                          np.round(highest / SUPPORT_ROUND_M),
