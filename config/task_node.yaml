@@ -6,3 +6,4 @@ task_node:
     time_limit_s: 900.0          # scene time limit [s of sim time]
     autostart: true              # start a run at once; false: wait for the task/start service
     approach_from_target: true   # next pick's approach straight from over the target slot
+    corner_blend_m: 0.02         # approach and lift round the corner above the pick [m]; 0: stop

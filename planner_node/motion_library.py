@@ -29,7 +29,7 @@ from planner_node.ompl_adapter import DIRECT, NoPathFound, PlanningStopped, plan
 from planner_node.planning_scene import AttachedBody, PlanningScene
 from planner_node.time_parameterization import TimedTrajectory
 
-LIBRARY_VERSION = 1
+LIBRARY_VERSION = 2  # 2: timings at the fractions of the limits found per motion (not a schedule)
 YAW_CANDIDATES_DEG = tuple(range(-180, 180, 15))
 
 

@@ -246,13 +246,16 @@ class PlannerNode(Node):
                 if options.via:
                     raise RequestError(f"via={options.via!r} is for Cartesian requests (a "
                                        "joint goal is already reached by a joint move)")
+                if options.blend_m:
+                    raise RequestError(f"blend_m={options.blend_m:g} is for Cartesian requests "
+                                       "(a joint motion has no waypoints to round)")
                 result = planner.plan_joint(JointRequest(
                     names, start, goal_or_poses, options.held, options.budget_s,
                     options.speed))
             else:
                 result = planner.plan_cartesian(CartesianRequest(
                     names, start, goal_or_poses, options.held, options.speed, options.via,
-                    options.budget_s))
+                    options.budget_s, options.blend_m))
         except (RequestError, PlanningFailed) as error:
             self._publish_failure(key, kind, getattr(error, "reason", str(error)),
                                   time.perf_counter() - received,
@@ -295,6 +298,9 @@ class PlannerNode(Node):
                 "duration_s": f"{t.duration_s:.4f}",
                 "ideal_duration_s": f"{t.ideal_duration_s:.4f}",
                 "path_length_rad": f"{result.path_length_rad:.4f}",
+                # the share of the limits the timing kept to (velocity, acceleration)
+                "limit_share": f"{t.velocity_scale:.3f}/{t.acceleration_scale:.3f}",
+                "corners_rounded": str(result.corners_rounded),
                 "start_name": result.start_name, "goal_name": result.goal_name,
                 "fraction": "1.0", "reason": ""})))
 

@@ -6,7 +6,8 @@ No rclpy here. ``MotionPlanner`` owns one ``PlanningScene`` and answers three ki
   up (the warehouse pipeline's replayed RRT* motions);
 - any other joint goal: planned online with RRTConnect within a time budget, simplified and
   time-parameterized;
-- straight tool lines through Cartesian waypoints (descend, lift, lower, retreat).
+- straight tool lines through Cartesian waypoints (descend, lift, lower, retreat), at rest at
+  each waypoint, or with the corners between them rounded where the requester allows it.
 
 Every trajectory passes one final check before it is returned — joint limits, velocity and
 acceleration limits on the spline the driver will execute, and collisions at a fine joint step —
@@ -24,6 +25,7 @@ import numpy as np
 
 from cell_core.description import BinPose, CellDescription
 from cell_core.errors import CellError
+from planner_node.blending import round_corners
 from planner_node.cartesian import straight_line_path
 from planner_node.motion_library import LibrarySettings, MotionLibrary, build_library
 from planner_node.ompl_adapter import NoPathFound, plan_joint_path
@@ -37,6 +39,9 @@ from planner_node.time_parameterization import (
 
 ENVELOPE = "envelope"
 NOTHING = "none"
+# Via's joint move sampled this finely before its corner with the first line is rounded
+# (the tool travel along it is measured at these samples) [rad]
+LEAD_STEP_RAD = 0.01
 
 
 class PlanningFailed(CellError):
@@ -83,6 +88,9 @@ class CartesianRequest:
     # A named configuration: the first waypoint is reached by a joint move (see plan_cartesian)
     via: str = ""
     budget_s: float | None = None  # for that joint move; None: the online default
+    # Corners (the waypoints between the first and the last, and the end of via's joint move)
+    # taken without stopping, the tool at most this far [m] of travel off each (blending.py)
+    blend_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -93,6 +101,7 @@ class PlanResult:
     path_length_rad: float
     start_name: str = ""
     goal_name: str = ""
+    corners_rounded: int = 0  # Cartesian with blend_m: corners taken without stopping
 
 
 class MotionPlanner:
@@ -335,7 +344,13 @@ class MotionPlanner:
         that waypoint, so it comes down onto it from above. Used to go from over one bin to
         just above a pick in the other without stopping over that bin first. The planner
         knows the bins, not what lies in them: the requester puts that first waypoint above
-        everything it has seen there."""
+        everything it has seen there.
+
+        With ``blend_m`` > 0 the arm does not stop at the waypoints between the first and the
+        last (nor where via's joint move ends): it leaves each path at most ``blend_m`` of
+        tool travel before the corner and joins the next at most that far after it, and the
+        whole is timed in one go (blending.py). Below a via waypoint the tool then comes down
+        onto the next line on that curve, up to ``blend_m`` lower than the waypoint."""
         started = time.perf_counter()
         try:
             return self._plan_cartesian(request, started)
@@ -362,28 +377,65 @@ class MotionPlanner:
             self._check_configuration(start, "the start configuration", 0.0)
             self.scene.attach(attached)
             waypoints = list(request.waypoints_world)
-            lead = None  # the joint move onto the first waypoint (via)
+            lead_path = None  # the joint move onto the first waypoint (via)
             line_start = start
             if request.via:
-                lead = self._joint_move_onto(start, waypoints[0], request)
-                line_start, waypoints = lead.positions_rad[-1], waypoints[1:]
-            if lead is None:
-                line = self._line(line_start, waypoints)
+                lead_path = self._joint_move_onto(start, waypoints[0], request)
+                line_start, waypoints = lead_path[-1], waypoints[1:]
+            line = self._line(line_start, waypoints) if waypoints else None
+            trajectory, corners_rounded = self._rounded(lead_path, line, request)
+            if trajectory is None and lead_path is None:
                 trajectory = self._timed_segments(line.positions_rad, line.waypoint_indices,
                                                   request.speed)
-            elif waypoints:
-                line = self._line(line_start, waypoints)
-                trajectory = self._joined_at_rest([lead, *self._segment_parts(
-                    line.positions_rad, line.waypoint_indices, request.speed)])
-            else:
-                trajectory = lead
+            elif trajectory is None:
+                lead = self._timed(lead_path, self.scene.attached, with_accelerations=False,
+                                   speed=request.speed)
+                trajectory = lead if line is None else self._joined_at_rest([
+                    lead, *self._segment_parts(line.positions_rad, line.waypoint_indices,
+                                               request.speed)])
             if attached is not None:  # the held body's own final check, past its contact zone
                 self._check_held_beyond_contact(trajectory, attached)
         finally:
             self.scene.attach(previous)
         positions = trajectory.positions_rad
         length = float(np.sum(np.linalg.norm(np.diff(positions, axis=0), axis=1)))
-        return PlanResult(trajectory, "cartesian", time.perf_counter() - started, length)
+        return PlanResult(trajectory, "cartesian", time.perf_counter() - started, length,
+                          corners_rounded=corners_rounded)
+
+    def _rounded(self, lead_path, line, request: CartesianRequest):
+        """With ``blend_m``: the via joint move (``lead_path``, its waypoints) and the lines
+        end to end with their corners rounded (blending.py), timed without stopping there,
+        and how many corners were rounded; (None, 0) where none could be or the rounded path
+        fails its check (then the corners are taken at rest, as without blend_m)."""
+        if request.blend_m <= 0.0:
+            return None, 0
+        pieces, corners = [], []
+        if lead_path is not None:
+            pieces.append(densify(np.asarray(lead_path), LEAD_STEP_RAD))
+        if line is not None:
+            offset = len(pieces[0]) - 1 if pieces else 0
+            if pieces:
+                corners.append(offset)
+            pieces.append(line.positions_rad[1:] if pieces else line.positions_rad)
+            corners.extend(offset + k for k in line.waypoint_indices[:-1])
+        positions = np.vstack(pieces)
+        kinematics = self.scene.kinematics
+        rounded = round_corners(positions, corners,
+                                lambda q: kinematics.tool_pose_world(q)[:3, 3], request.blend_m)
+        if not rounded.rounded:
+            return None, 0
+        attached = self.scene.attached if lead_path is not None else None
+        try:
+            if not rounded.sharp_indices:
+                return self._timed(rounded.positions_rad, attached, speed=request.speed), \
+                    rounded.rounded
+            ends = [*rounded.sharp_indices, len(rounded.positions_rad) - 1]
+            return self._joined_at_rest([
+                self._timed(rounded.positions_rad[a:b + 1], attached, with_accelerations=False,
+                            speed=request.speed) for a, b in self._spans(ends)]), \
+                rounded.rounded
+        except (PlanningFailed, TimingFailed):
+            return None, 0
 
     def _line(self, start: np.ndarray, waypoints: list, what: str = "the line"):
         line = straight_line_path(
@@ -398,10 +450,10 @@ class MotionPlanner:
         return line
 
     def _joint_move_onto(self, start: np.ndarray, pose_world: np.ndarray,
-                         request: CartesianRequest) -> TimedTrajectory:
-        """The timed joint move of ``via``: from ``start`` to the configuration the straight
-        tool line from the named configuration reaches ``pose_world`` in, the tool never below
-        that pose on the way."""
+                         request: CartesianRequest) -> np.ndarray:
+        """The joint move of ``via`` (its waypoints, untimed): from ``start`` to the
+        configuration the straight tool line from the named configuration reaches
+        ``pose_world`` in, the tool never below that pose on the way."""
         configurations = self.library.configurations if self.library is not None else {}
         if request.via not in configurations:
             raise PlanningFailed(f"via={request.via!r} is not a named configuration "
@@ -438,5 +490,4 @@ class MotionPlanner:
         except NoPathFound as error:
             raise PlanningFailed(f"no joint move onto the first waypoint: {error.reason}") \
                 from error
-        return self._timed(path.waypoints_rad, self.scene.attached, with_accelerations=False,
-                           speed=request.speed)
+        return np.asarray(path.waypoints_rad)

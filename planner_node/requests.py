@@ -16,6 +16,9 @@ from cell_core.errors import CellError
 HELD_NONE = "none"
 START_CURRENT = "current"
 START_PLANNED = "planned"
+# The planner knows the bins, not what lies in them: a rounded corner may only cut so much
+# off the lines the requester chose clear of what it has seen.
+MAX_BLEND_M = 0.05
 
 
 class RequestError(CellError):
@@ -31,28 +34,33 @@ class RequestOptions:
     # Cartesian only: reach the first waypoint by a joint move, in the posture the straight
     # tool line from this named configuration reaches it in ("": a straight line from start).
     via: str = ""
+    # Cartesian only: corners taken without stopping, the tool at most this far [m] of travel
+    # off each corner (planner_node/blending.py); 0: at rest at every waypoint.
+    blend_m: float = 0.0
 
 
 def parse_options(text: str) -> RequestOptions:
-    """``"held=envelope;start=planned;budget_s=0.5;speed=0.2;via=above_source"`` to options;
-    '' gives the defaults."""
+    """``"held=envelope;start=planned;budget_s=0.5;speed=0.2;via=above_source;blend_m=0.02"``
+    to options; '' gives the defaults."""
     values: dict[str, str] = {}
     for item in filter(None, (part.strip() for part in text.split(";"))):
         key, separator, value = item.partition("=")
         if not separator or not key.strip() or not value.strip():
             raise RequestError(f"option {item!r} in {text!r} is not key=value")
         values[key.strip()] = value.strip()
-    unknown = set(values) - {"held", "start", "budget_s", "speed", "via"}
+    unknown = set(values) - {"held", "start", "budget_s", "speed", "via", "blend_m"}
     if unknown:
         raise RequestError(f"unknown option(s) {sorted(unknown)} in {text!r}; known: held, "
-                           "start, budget_s, speed, via")
+                           "start, budget_s, speed, via, blend_m")
     start = values.get("start", START_CURRENT)
     if start not in (START_CURRENT, START_PLANNED):
         raise RequestError(f"start={start!r} is not {START_CURRENT!r} or {START_PLANNED!r}")
     budget = _number(values, "budget_s", None, lambda v: 0.0 < v <= 60.0, "(0, 60]")
     speed = _number(values, "speed", 1.0, lambda v: 0.01 <= v <= 1.0, "[0.01, 1]")
+    blend = _number(values, "blend_m", 0.0, lambda v: 0.0 <= v <= MAX_BLEND_M,
+                    f"[0, {MAX_BLEND_M}]")
     return RequestOptions(held=values.get("held", HELD_NONE), start=start, budget_s=budget,
-                          speed=speed, via=values.get("via", ""))
+                          speed=speed, via=values.get("via", ""), blend_m=blend)
 
 
 def _number(values: dict, key: str, default, in_range, range_text: str):

@@ -25,9 +25,18 @@ from cell_core.hermite import hermite_spline
 toppra.setup_logging("WARNING")
 
 CHECK_SAMPLES_PER_SEGMENT = 24  # as the sim bridge's controller checks
-# Fractions of the (velocity, acceleration) limits tried in turn: toppra's own discretization
-# and the driver's spline between samples may exceed what toppra was given by a little.
-MARGIN_SCHEDULE = ((0.99, 0.99), (0.97, 0.95), (0.93, 0.85), (0.85, 0.7), (0.7, 0.5))
+# toppra's own discretization and the driver's spline between samples may exceed what toppra
+# was given (by up to 5 % in acceleration where the path acceleration switches sign between
+# two samples). The first timing uses this fraction of the limits; each retry scales the
+# fraction of every limit the sampled spline exceeded by TARGET_RATIO / the ratio it reached
+# (at least by MIN_SHRINK), until the spline keeps within the limits or MIN_SCALE is passed.
+# (A fixed schedule, 0.99, 0.95, 0.85, 0.7, 0.5 of the acceleration limits, stepped past what
+# was needed: most Cartesian lines ran at 0.7 or 0.5, 10-20 % slower than needed.)
+FIRST_SCALE = 0.99
+TARGET_RATIO = 0.995
+MIN_SHRINK = 0.98
+MIN_SCALE = 0.5
+MAX_TIMINGS = 10
 # A path shorter than this [rad] is timed as one straight rest-to-rest quintic move: toppra
 # finds no timing for paths of a few mrad (a re-plan from where the arm already stood 0.004 rad
 # from its goal failed three times, and the soak's run with it), and so short a move has no
@@ -136,7 +145,8 @@ def time_optimal(waypoints_rad: np.ndarray, velocity_limits_rad_s, acceleration_
         return _short_move(waypoints[0], waypoints[-1], velocity_limits, acceleration_limits,
                            sample_period_s, with_accelerations)
     ideal_s = _toppra(waypoints, velocity_limits, acceleration_limits).duration
-    for velocity_scale, acceleration_scale in MARGIN_SCHEDULE:
+    velocity_scale = acceleration_scale = FIRST_SCALE
+    for _ in range(MAX_TIMINGS):
         trajectory = _toppra(waypoints, velocity_limits * velocity_scale,
                              acceleration_limits * acceleration_scale)
         count = max(2, int(np.ceil(trajectory.duration / sample_period_s)) + 1)
@@ -151,10 +161,16 @@ def time_optimal(waypoints_rad: np.ndarray, velocity_limits_rad_s, acceleration_
         if ratios[0] <= 1.0 and ratios[1] <= 1.0:
             return TimedTrajectory(times, positions, velocities, accelerations, float(ideal_s),
                                    velocity_scale, acceleration_scale)
+        tried = (velocity_scale, acceleration_scale)
+        velocity_scale, acceleration_scale = (
+            scale * min(MIN_SHRINK, TARGET_RATIO / ratio) if ratio > 1.0 else scale
+            for scale, ratio in zip(tried, ratios, strict=True))
+        if min(velocity_scale, acceleration_scale) < MIN_SCALE:
+            break
     raise TimingFailed(
         f"no timing within the limits: the sampled spline still reaches {100 * ratios[0]:.1f} % "
         f"of the velocity and {100 * ratios[1]:.1f} % of the acceleration limit at "
-        f"{velocity_scale:.0%}/{acceleration_scale:.0%} of them")
+        f"{tried[0]:.0%}/{tried[1]:.0%} of them")
 
 
 def _short_move(start_rad, goal_rad, velocity_limits, acceleration_limits,

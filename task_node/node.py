@@ -99,9 +99,12 @@ PARAMETERS = (
     ParameterSpec("approach_from_target", True, "the next pick's approach straight from over "
                   "the target slot (a joint move to just above it) once its look is in; "
                   "false: back over the source bin first, and down from there"),
+    ParameterSpec("corner_blend_m", 0.02, "the approach and the lift round the corner at "
+                  "just above the pick without stopping, the tool at most this far off it [m] "
+                  "(the planner's blend_m, at most 0.05); 0: at rest there", 0.0, 0.05),
 )
 # may change between runs (ros2 param set)
-RUNTIME_PARAMETERS = ("mode", "time_limit_s", "approach_from_target")
+RUNTIME_PARAMETERS = ("mode", "time_limit_s", "approach_from_target", "corner_blend_m")
 
 
 def rest_of_approach(waypoints_world: list, options: str, tool_z_m: float):
@@ -183,6 +186,7 @@ class TaskNode(Node):
         self.settings = TaskSettings(
             mode=values["mode"], time_limit_s=values["time_limit_s"],
             approach_from_target=values["approach_from_target"],
+            corner_blend_m=values["corner_blend_m"],
             target_rim_z_m=target.floor_thickness_m + target.nominal.inner_size_m[2],
             target_inner_size_m=tuple(float(n - d) for n, d in zip(
                 target.nominal.inner_size_m[:2], target.randomize_inner_size_m[:2],

@@ -185,6 +185,10 @@ class TaskSettings:
     approach_from_target: bool = True
     # That point clears the top of every object seen in the source bin by this much [m].
     approach_clearance_m: float = 0.05
+    # The approach and the lift do not stop just above the pick: the planner rounds that
+    # corner (blend_m), the tool at most this far [m] off it, well within the clearances
+    # above (what lies around is at least approach_clearance_m below that point). 0: at rest.
+    corner_blend_m: float = 0.02
 
 
 @dataclass
@@ -523,7 +527,7 @@ class BinTransferProgram:
             # rad (about 4 mm there) from where it stopped is planned again at contact, while
             # the arm waits. Sequential: planned once, from where the cup stopped, after the
             # grasp.
-            lift_options = f"held={held};start=planned{pace}"
+            lift_options = f"held={held};start=planned{pace}{self._blend()}"
             lifts = []
             if settings.mode == "async":
                 lift_starts = [descend.final_q]
@@ -987,7 +991,7 @@ class BinTransferProgram:
             return "nothing"
         pick, seen = choice
         key = self.io.plan_cartesian(slot_q, self._approach_waypoints(pick, seen, detection),
-                                     "start=planned;via=above_source")
+                                     f"start=planned;via=above_source{self._blend()}")
         return key, pick, seen, detection
 
     def _approach_waypoints(self, pick, seen, detection) -> list:
@@ -1212,7 +1216,12 @@ class BinTransferProgram:
 
     def _request_descend(self, above_source, pick):
         return self.io.plan_cartesian(above_source, [pick["pre"], pick["contact"]],
-                                      "start=planned")
+                                      f"start=planned{self._blend()}")
+
+    def _blend(self) -> str:
+        """The option that rounds the corner just above the pick (approach and lift)."""
+        blend_m = self.settings.corner_blend_m
+        return f";blend_m={blend_m:.4f}" if blend_m > 0.0 else ""
 
 
 def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:

@@ -172,6 +172,7 @@ def test_200_random_requests_are_safe_and_executed(cell_factory, cell, tmp_path)
     ({"options": "held=anvil"}, "not 'none', 'envelope'"),
     ({"options": "pace=3"}, "unknown option"),
     ({"start": "far"}, "from the current state"),
+    ({"options": "blend_m=0.02"}, "blend_m=0.02 is for Cartesian requests"),
 ])
 def test_bad_requests_get_a_failure_with_the_reason(cell_factory, cell, tmp_path, bad, reason):
     with cell_factory(tmp_path / "cache") as (probe, planner, _):

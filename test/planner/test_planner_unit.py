@@ -279,6 +279,62 @@ def test_via_reaches_the_first_waypoint_by_a_joint_move_from_above_and_then_goes
         planner.plan_cartesian(CartesianRequest(names, above_target, (pre,), via="nowhere"))
 
 
+def test_a_blended_corner_is_taken_without_stopping_and_within_the_blend_distance(
+        planner, cell):
+    """blend_m: the descend from above the source bin (and the approach via above_source)
+    does not stop just above the pick; it leaves the first line, and joins the line down, no
+    more than blend_m of tool travel from that corner, is on the lines elsewhere, ends at the
+    contact pose exactly, and is sooner than the same motion at rest at the corner."""
+    kinematics = planner.scene.kinematics
+    names = cell.arm.joint_names
+    configurations = planner.library.configurations
+    above = configurations["above_source"]
+    top = kinematics.tool_pose_world(above)
+    offset = planner.scene.bin_poses["source"].matrix[:3, :3] @ np.array([0.08, -0.05, 0.0])
+    pre = top.copy()
+    pre[:3, 3] += offset
+    pre[2, 3] = 0.16
+    contact = pre.copy()
+    contact[2, 3] = 0.08
+    blend_m = 0.02
+    for start, via in ((above, ""), (configurations["above_target"], "above_source")):
+        at_rest = planner.plan_cartesian(CartesianRequest(names, start, (pre, contact),
+                                                          via=via)).trajectory
+        rounded = planner.plan_cartesian(CartesianRequest(names, start, (pre, contact),
+                                                          via=via, blend_m=blend_m)).trajectory
+        np.testing.assert_allclose(rounded.positions_rad[0], start, atol=1e-9)
+        np.testing.assert_allclose(kinematics.tool_pose_world(rounded.positions_rad[-1]),
+                                   contact, atol=2e-3)
+        speed = np.max(np.abs(rounded.velocities_rad_s[1:-1]), axis=1)
+        assert np.all(speed > 1e-3), f"{via or 'line'}: the arm stops on the way"
+        assert rounded.duration_s < at_rest.duration_s - 0.05, (via, rounded.duration_s,
+                                                                at_rest.duration_s)
+        axis = (contact[:3, 3] - pre[:3, 3]) / np.linalg.norm(contact[:3, 3] - pre[:3, 3])
+        lowest_off_line_m = np.inf
+        for q in rounded.spline()(np.linspace(0.0, rounded.duration_s, 600)):
+            xyz = kinematics.tool_pose_world(q)[:3, 3]
+            from_pre = xyz - pre[:3, 3]
+            off_line_m = np.linalg.norm(from_pre - axis * (from_pre @ axis))
+            if from_pre @ axis > 0.0 and off_line_m > 0.002:  # below the corner, off the line
+                assert np.linalg.norm(from_pre) <= blend_m + 2e-3, (via, from_pre)
+                lowest_off_line_m = min(lowest_off_line_m, float(xyz[2]))
+        assert lowest_off_line_m >= pre[2, 3] - blend_m - 2e-3
+        if not via:  # from above the source bin: on the two lines but near the corner
+            deviation_m, _ = line_deviation(kinematics, rounded, top, pre)
+            assert deviation_m > 0.002  # the first line is left ...
+            for q in rounded.spline()(np.linspace(0.0, rounded.duration_s, 600)):
+                xyz = kinematics.tool_pose_world(q)[:3, 3]
+                off_m = min(segment_distance(xyz, top[:3, 3], pre[:3, 3]),
+                            segment_distance(xyz, pre[:3, 3], contact[:3, 3]))
+                if off_m > 0.002:  # ... only within blend_m of the corner
+                    assert np.linalg.norm(xyz - pre[:3, 3]) <= blend_m + 2e-3
+
+
+def segment_distance(point, a, b) -> float:
+    t = np.clip((point - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    return float(np.linalg.norm(point - (a + t * (b - a))))
+
+
 def test_a_held_box_leaning_on_a_wall_is_lifted_along_it_but_not_into_it(planner, cell):
     """Perceived 3 mm into the source bin's wall it leans on (a pose a few mm off): lifted
     straight up it slides along the wall, no deeper, and the lift is planned; lifted on a line
@@ -552,8 +608,11 @@ def test_request_options():
     assert (options.held, options.start, options.budget_s) == ("envelope", "planned", 0.5)
     assert options.speed == 1.0 and parse_options("speed=0.15").speed == 0.15
     assert options.via == "" and parse_options("via=above_source").via == "above_source"
+    assert options.blend_m == 0.0 and parse_options("blend_m=0.02").blend_m == 0.02
     for bad, message in (("held", "not key=value"), ("pace=2", "unknown option"),
                          ("speed=2", "speed='2'"), ("speed=0", "speed='0'"),
+                         ("blend_m=0.2", r"blend_m='0.2' is not a number in \[0, 0.05\]"),
+                         ("blend_m=-0.01", "blend_m='-0.01'"),
                          ("start=later", "start='later'"), ("budget_s=nan", "budget_s")):
         with pytest.raises(RequestError, match=message):
             parse_options(bad)
