@@ -26,12 +26,12 @@ toppra.setup_logging("WARNING")
 
 CHECK_SAMPLES_PER_SEGMENT = 24  # as the sim bridge's controller checks
 # toppra's own discretization and the driver's spline between samples may exceed what toppra
-# was given (by up to 5 % in acceleration where the path acceleration switches sign between
-# two samples). The first timing uses this fraction of the limits; each retry scales the
-# fraction of every limit the sampled spline exceeded by TARGET_RATIO / the ratio it reached
-# (at least by MIN_SHRINK), until the spline keeps within the limits or MIN_SCALE is passed.
-# (A fixed schedule, 0.99, 0.95, 0.85, 0.7, 0.5 of the acceleration limits, stepped past what
-# was needed: most Cartesian lines ran at 0.7 or 0.5, 10-20 % slower than needed.)
+# was given (in acceleration by 4-28 % on the short lines into a bin, where the path
+# acceleration switches sign between two samples). The first timing uses this fraction of the
+# limits; each retry scales the fraction of every limit the sampled spline exceeded by
+# TARGET_RATIO / the ratio it reached (at least by MIN_SHRINK), until the spline keeps within
+# the limits or MIN_SCALE is passed. (A fixed schedule, 0.99, 0.95, 0.85, 0.7 and 0.5 of the
+# acceleration limits, stepped past what was needed: most Cartesian lines ended at 0.7 or 0.5.)
 FIRST_SCALE = 0.99
 TARGET_RATIO = 0.995
 MIN_SHRINK = 0.98
