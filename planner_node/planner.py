@@ -280,25 +280,28 @@ class MotionPlanner:
                              f"{getattr(last_error, 'reason', last_error)}")
 
     def _timed_segments(self, positions: np.ndarray, waypoint_indices,
-                        speed: float = 1.0) -> TimedTrajectory:
-        """Each straight tool line timed on its own, at rest at its waypoint (a corner between
-        two lines cannot be taken at speed while staying on both). Joined, the points carry no
-        accelerations: the driver's cubic spline may change acceleration where the arm stops
-        and goes on, which a quintic through those points could only do by overshooting."""
+                        speed: float = 1.0,
+                        attached: AttachedBody | None = None) -> TimedTrajectory:
+        """Each piece up to a waypoint index timed on its own, at rest at its end (a sharp
+        corner between two lines cannot be taken at speed while staying on both). Joined, the
+        points carry no accelerations: the driver's cubic spline may change acceleration where
+        the arm stops and goes on, which a quintic through those points could only do by
+        overshooting. ``attached``: checked with that body held (via's joint move)."""
         if len(self._spans(waypoint_indices)) <= 1:
-            return self._timed(positions, None, speed=speed)
-        return self._joined_at_rest(self._segment_parts(positions, waypoint_indices, speed))
+            return self._timed(positions, attached, speed=speed)
+        return self._joined_at_rest(self._segment_parts(positions, waypoint_indices, speed,
+                                                        attached))
 
     @staticmethod
     def _spans(waypoint_indices) -> list[tuple[int, int]]:
         bounds = [0, *waypoint_indices]
         return [(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
-    def _segment_parts(self, positions: np.ndarray, waypoint_indices,
-                       speed: float = 1.0) -> list[TimedTrajectory]:
-        """Each straight tool line timed on its own (positions and velocities only, to be
-        joined at rest)."""
-        return [self._timed(positions[a:b + 1], None, with_accelerations=False, speed=speed)
+    def _segment_parts(self, positions: np.ndarray, waypoint_indices, speed: float = 1.0,
+                       attached: AttachedBody | None = None) -> list[TimedTrajectory]:
+        """Each piece timed on its own (positions and velocities only, to be joined at
+        rest)."""
+        return [self._timed(positions[a:b + 1], attached, with_accelerations=False, speed=speed)
                 for a, b in self._spans(waypoint_indices)]
 
     def _joined_at_rest(self, parts: list[TimedTrajectory]) -> TimedTrajectory:
@@ -425,15 +428,10 @@ class MotionPlanner:
         if not rounded.rounded:
             return None, 0
         attached = self.scene.attached if lead_path is not None else None
+        ends = [*rounded.sharp_indices, len(rounded.positions_rad) - 1]
         try:
-            if not rounded.sharp_indices:
-                return self._timed(rounded.positions_rad, attached, speed=request.speed), \
-                    rounded.rounded
-            ends = [*rounded.sharp_indices, len(rounded.positions_rad) - 1]
-            return self._joined_at_rest([
-                self._timed(rounded.positions_rad[a:b + 1], attached, with_accelerations=False,
-                            speed=request.speed) for a, b in self._spans(ends)]), \
-                rounded.rounded
+            return self._timed_segments(rounded.positions_rad, ends, request.speed,
+                                        attached), rounded.rounded
         except (PlanningFailed, TimingFailed):
             return None, 0
 
