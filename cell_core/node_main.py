@@ -97,7 +97,11 @@ def run_node(node_factory, args=None, executor_factory=None) -> int:
               file=sys.stderr, flush=True)
         status = EXIT_BAD_CONFIGURATION
     except Exception as error:
-        if not interrupts.count:
+        # rclpy's own SIGINT handler shuts the context down from its thread and only then
+        # chains to ours, so a call in progress can fail on the dead context (the executor's
+        # wait timer: "failed to create timer: the given context is not valid") before
+        # interrupts.count is set. A context that is down is the shutdown asked for.
+        if not interrupts.count and rclpy.ok():
             raise
         # The context went down under a call in progress (a take, a publish, an entity being
         # created): that is the shutdown asked for, not a failure.
