@@ -86,6 +86,15 @@ RISE_FIRST_BELOW_M = 0.02  # holding at a restart with the cup this far below ab
 # rise straight up before the move that carries the held envelope
 
 
+class _NotLowered:
+    """The place plan where nothing is left to lower (the object was lost in transit)."""
+    failed = True
+    reason = "nothing held: the vacuum was lost during the transfer"
+
+
+NOTHING_TO_LOWER = _NotLowered()
+
+
 class Phase(enum.Enum):
     STARTING = "starting"
     SENSE = "sense"
@@ -208,6 +217,9 @@ class PickRecord:
     descend_from: str = ""  # named configuration its descend started at
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
+
+    def add_note(self, text: str) -> None:
+        self.note = f"{self.note}; {text}" if self.note else text
 
 
 class BinTransferProgram:
@@ -627,6 +639,10 @@ class BinTransferProgram:
                            record)
             elif settings.mode == "async" and lifted is not lift:  # it ended elsewhere
                 transfer_key = self._request_transfer(lifted.final_q, spot, named, pace)
+            if not self._held_after_lift(record, pick, attempts_by_object, lifted,
+                                         above_source):
+                detection_key = self._sense(io.now_s())
+                continue
             if settings.mode != "async":  # the transfer and the first lowering, no more
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace,
@@ -653,7 +669,14 @@ class BinTransferProgram:
             # look is in (checked at each step from here on, without waiting)
             ahead = None
             look = (named[slot], detection_key, attempts_by_object, record)
-            for place_key in place_keys:  # just above the pile, else just above the rim
+            # Lost on the way (the vacuum says so at the end of the transfer): nothing is
+            # lowered, and the arm goes on to the next pick from over the slot.
+            carried = io.vacuum()
+            if not carried:
+                record.add_note("vacuum lost during the transfer: fell between the bins or "
+                                "into one (the next looks say where)")
+            place = NOTHING_TO_LOWER
+            for place_key in place_keys if carried else ():  # above the pile, else the rim
                 place = self._wait_plan(_asked(place_key), record, "place")
                 if not place.failed:
                     break
@@ -809,6 +832,24 @@ class BinTransferProgram:
             record.result = "stir_failed"
             record.note = f"no push could be planned: {plan.reason}"
         self._close(record)
+
+    def _held_after_lift(self, record: PickRecord, pick, attempts_by_object: dict, lifted,
+                         above_source) -> bool:
+        """False when the vacuum was lost during the lift: the object came off the cup over
+        the source bin and fell back into it. Then nothing is carried to the target and back
+        (5 s a time, four times in a row for a shoe box at seed 0): the suction goes off, the
+        arm goes onto above_source where the lift ended above it, the attempt counts against
+        the object, and the caller looks again."""
+        if self.io.vacuum():
+            return True
+        record.result = "dropped"
+        record.add_note("vacuum lost during the lift: fell back into the source bin")
+        self.failed_attempts += 1
+        attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
+        self.io.set_suction(False)
+        self._onto(above_source, lifted, "start=planned", "lift", record)
+        self._close(record)
+        return False
 
     def _already_at(self, q: np.ndarray) -> bool:
         """The arm stands within ALREADY_THERE_RAD of ``q``: a move there would have no length,

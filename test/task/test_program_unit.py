@@ -784,3 +784,30 @@ def test_the_driver_is_down_after_its_silence_unless_this_node_itself_stood_stil
     # came meanwhile are still queued. Judged at the next check, on time.
     assert not driver_silent(0.81, 0.8)
     assert driver_silent(0.91, DRIVER_CHECK_S)
+
+
+def test_an_object_that_came_off_the_cup_during_the_lift_is_not_carried_to_the_target():
+    """Vacuum lost by the end of the lift: suction off, the raised lift's end brought onto
+    above_source, the attempt counted against the object, and no transfer asked for."""
+    from task_node.program import PickRecord, _key
+
+    class DroppedIo(HoldingIo):
+        def vacuum(self):
+            return self.vacuum_on
+
+    io = DroppedIo()
+    task = program(io)
+    above_source = np.full(7, 0.5)
+    pick = {"pose": np.eye(4)}
+    attempts: dict = {}
+    lifted = FakePlan("lift")
+    lifted.final_q = above_source + 0.05  # a raised lift ends above above_source
+    record = PickRecord(1)
+    assert task._held_after_lift(record, pick, attempts, lifted, above_source)
+    assert io.calls == [] and record.result == "" and task.failed_attempts == 0
+    io.vacuum_on = False  # it came off on the way up
+    assert not task._held_after_lift(record, pick, attempts, lifted, above_source)
+    assert record.result == "dropped" and "during the lift" in record.note
+    assert task.failed_attempts == 1 and attempts == {_key(pick): 1}
+    assert io.calls == [("suction", False), ("joint", "start=planned")]  # nothing held
+    assert io.executed == ["joint1:ok"]
