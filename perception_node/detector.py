@@ -31,6 +31,13 @@ MAX_FACE_TILT_DEG = 45.0  # the cup seals within 15 deg; the arm tilts the rest 
 Z_TIE_M = 0.01  # faces within this height count as equally high
 NEIGHBOUR_RADIUS_M = 0.08
 ABOVE_RIM_MARGIN_M = 0.01  # a face a cup radius and this much above the rim is clear of walls
+# Below the rim, a lip centre nearer a wall than the cup radius plus these is refused: upright
+# for a lying cylinder, leaning away from the wall (the task's wall_tilt_deg) for a face. An
+# upright tool's 18 mm extrusion needs 22 mm [m].
+UPRIGHT_WALL_SPARE_M = 0.005
+LEANING_WALL_SPARE_M = 0.0045
+MAX_WALL_SHIFT_M = 0.004  # a pick moves at most this far off a wall along its face [m]
+LIP_OVERHANG_M = 0.0005  # ... and the lip over the model face's edge at most this [m]
 DEFAULT_SEGMENTATION = SegmentationSettings()
 DEFAULT_FITTING = FitSettings()
 NEAR_BIN = SegmentationSettings(wall_margin_m=-0.03, floor_margin_m=-0.03)
@@ -139,6 +146,14 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
         if pick is None:
             detection.rejected.append(f"{fit.model.name}: no flat spot as large as the cup")
             continue
+        if not fit.lying_cylinder and not _above_rim(cell, fit, rim_z_m):
+            near = pick
+            pick = _off_the_walls(near, estimate, cup_radius)
+            if pick is None:
+                clearance = _wall_clearances_m(estimate, near.tool_pose_world[:3, 3]).min()
+                detection.rejected.append(
+                    f"{fit.model.name}: pick {1000 * clearance:.0f} mm from a wall")
+                continue
         detection.picks.append(pick)
     detection.picks = _ordered(detection.picks, detection.objects)
     return detection
@@ -228,17 +243,66 @@ def _unreachable(cell: CellDescription, estimate: BinEstimate, fit: ObjectFit,
     radius = float(np.hypot(centre[0], centre[1]))
     if not inner <= radius <= outer:
         return f"outside the reachable annulus ({radius:.2f} m from the base)"
-    local = transform_points(invert(estimate.pose.matrix), centre[None])[0]
-    length, width, _ = estimate.pose.inner_size_m
-    clearance = min(length / 2 - abs(local[0]), width / 2 - abs(local[1]))
-    tool = cell.arm.end_effector
-    # A face this high above the rim is reached without the tool going below it: the walls
-    # are no obstacle (a tea box lying across a jar and the wall's top at seed 10, never
-    # picked for being by the wall, fell out when the jar was lifted).
-    above_rim = fit.face.mean_z_m > rim_z_m + tool.cup_radius_m + ABOVE_RIM_MARGIN_M
-    if clearance < tool.cup_radius_m + 0.005 and not above_rim:
-        return f"face centre {1000 * clearance:.0f} mm from a wall"
+    if fit.lying_cylinder:  # picked on its top line, which no tool lean frees of a wall
+        clearance = _wall_clearances_m(estimate, centre).min()
+        if clearance < cell.arm.end_effector.cup_radius_m + UPRIGHT_WALL_SPARE_M and \
+                not _above_rim(cell, fit, rim_z_m):
+            return f"face centre {1000 * clearance:.0f} mm from a wall"
     return ""
+
+
+def _above_rim(cell: CellDescription, fit: ObjectFit, rim_z_m: float) -> bool:
+    """A face this high above the rim is reached without the tool going below it: the walls
+    are no obstacle (a tea box lying across a jar and the wall's top at seed 10, never picked
+    for being by the wall, fell out when the jar was lifted)."""
+    return fit.face.mean_z_m > rim_z_m + cell.arm.end_effector.cup_radius_m + \
+        ABOVE_RIM_MARGIN_M
+
+
+def _wall_clearances_m(estimate: BinEstimate, point_world: np.ndarray) -> np.ndarray:
+    """(2,): how far the point lies inside the bin's length and width walls [m]."""
+    local = transform_points(invert(estimate.pose.matrix), point_world[None])[0]
+    half = np.asarray(estimate.pose.inner_size_m[:2], dtype=float) / 2
+    return half - np.abs(local[:2])
+
+
+def _off_the_walls(pick: Pick, estimate: BinEstimate, cup_radius_m: float) -> Pick | None:
+    """The pick moved up to MAX_WALL_SHIFT_M away from a wall it is nearer than the cup radius
+    plus LEANING_WALL_SPARE_M, as far as the model's face leaves the lip on it (a soap bar on
+    its side against a wall: its face 35 mm wide, seen 15-17 mm from the wall); None where it
+    is still that near. Nearer than that no tool lean (the task's ``wall_tilt_deg``) keeps
+    the tool off the wall."""
+    needed_m = cup_radius_m + LEANING_WALL_SPARE_M
+    position = pick.tool_pose_world[:3, 3].copy()
+    clearances = _wall_clearances_m(estimate, position)
+    if clearances.min() >= needed_m:
+        return pick
+    fit = pick.fit
+    local = transform_points(invert(estimate.pose.matrix), position[None])[0]
+    face_axes = [axis for axis in range(3) if axis != fit.face_axis]
+    normal = fit.face.normal_world
+    for axis in (0, 1):
+        short_m = needed_m - clearances[axis]
+        if short_m <= 0:
+            continue
+        away = estimate.pose.matrix[:3, :3][:, axis] * -np.sign(local[axis])
+        inward = away - normal * float(away @ normal)  # along the face
+        inward /= np.linalg.norm(inward)
+        short_m /= max(float(inward @ away), 0.5)  # a tilted face's line leaves the wall slower
+        half_m = sum(abs(float(inward @ fit.pose_world[:3, a])) * fit.model.size_m[a] / 2
+                     for a in face_axes)
+        # The object's centre lies under the face's centre.
+        room_m = half_m - cup_radius_m + LIP_OVERHANG_M - \
+            float((position - fit.pose_world[:3, 3]) @ inward)
+        shift_m = min(short_m, MAX_WALL_SHIFT_M, max(room_m, 0.0))
+        position = position + inward * shift_m
+    if _wall_clearances_m(estimate, position).min() < needed_m - 1e-6:
+        return None
+    tool = pick.tool_pose_world.copy()
+    tool[:3, 3] = position
+    moved_m = float(np.linalg.norm(position - pick.tool_pose_world[:3, 3]))
+    return Pick(fit, tool, pick.clearance_m - moved_m,
+                float(np.linalg.norm(position - fit.rectangle.centre_world)))
 
 
 def _ordered(picks: list[Pick], objects: list[ObjectFit]) -> list[Pick]:

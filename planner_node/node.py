@@ -23,13 +23,13 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from cell_core.bin_markers import bin_poses_from_markers
 from cell_core.description import load_cell_description
 from cell_core.errors import MessageConversionError
 from cell_core.msg_to_numpy import joint_state_positions, pose_msg_to_matrix, stamp_key
 from cell_core.node_main import run_node
 from cell_core.numpy_to_msg import joint_trajectory_msg, key_values
 from cell_core.parameters import read_parameters
-from planner_node.bin_markers import bin_poses_from_markers
 from planner_node.config import PARAMETERS, PlannerConfig, default_cache_dir
 from planner_node.motion_library import LibrarySettings
 from planner_node.ompl_adapter import PlanningStopped

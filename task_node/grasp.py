@@ -59,6 +59,34 @@ def toward_vertical(pose_world: np.ndarray, max_deg: float) -> np.ndarray:
     return turned
 
 
+def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bin_pose,
+                      within_m: float, tilt_deg: float, level_deg: float) -> np.ndarray:
+    """The contact pose turned by ``tilt_deg`` about the lip centre so the tool leans away
+    from each wall of ``bin_pose`` (a ``BinPose``) the lip centre is within ``within_m`` of:
+    the tool's 18 mm extrusion, upright, touches a wall 22 mm from the lip centre, and a soap
+    bar on its side against a wall has its face centre 17.5 mm from it. The cup still seals:
+    turned only where the face itself (``face_pose_world``, z into the face) is within
+    ``level_deg`` of level, so tilt and face add to less than the seal's 15 deg."""
+    face_tilt_deg = np.degrees(np.arccos(np.clip(-face_pose_world[2, 2], -1.0, 1.0)))
+    if face_tilt_deg > level_deg:
+        return contact_world.copy()
+    bin_world = bin_pose.matrix
+    local = bin_world[:3, :3].T @ (contact_world[:3, 3] - bin_world[:3, 3])
+    half = np.asarray(bin_pose.inner_size_m[:2], dtype=float) / 2
+    inward_local = np.zeros(3)
+    for axis in (0, 1):
+        if abs(local[axis]) < half[axis] and half[axis] - abs(local[axis]) < within_m:
+            inward_local[axis] = -np.sign(local[axis])
+    if not inward_local.any():
+        return contact_world.copy()
+    inward = bin_world[:3, :3] @ inward_local
+    lean_axis = np.cross([0.0, 0.0, 1.0], inward)  # turns up toward inward: the tool leans in
+    turn = Rotation.from_rotvec(lean_axis / np.linalg.norm(lean_axis) * np.radians(tilt_deg))
+    tilted = contact_world.copy()
+    tilted[:3, :3] = turn.as_matrix() @ contact_world[:3, :3]
+    return tilted
+
+
 def along_tool_z(pose_world: np.ndarray, distance_m: float) -> np.ndarray:
     """The pose moved ``distance_m`` along its own z (negative: back out of the face)."""
     moved = pose_world.copy()

@@ -32,7 +32,8 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from cell_core.description import load_cell_description
+from cell_core.bin_markers import bin_poses_from_markers
+from cell_core.description import BinPose, load_cell_description
 from cell_core.errors import CellError
 from cell_core.height_grid import HeightGrid, HeightGridError
 from cell_core.kinematics import ArmKinematics
@@ -221,6 +222,7 @@ class TaskNode(Node):
         self.unanswered: dict[str, int] = {}  # node -> requests sent again after a deadline
         self._latest_picks = {}
         self._latest_objects = {}
+        self._measured_bins: dict[str, BinPose] = {}  # from perception/bins
         self._counter = itertools.count(1)
         self._stop = threading.Event()
         group = ReentrantCallbackGroup()
@@ -236,6 +238,7 @@ class TaskNode(Node):
             callback_group=group)
         sub(PoseArray, "perception/picks", self._on_picks, RELIABLE, callback_group=group)
         sub(MarkerArray, "perception/objects", self._on_objects, RELIABLE, callback_group=group)
+        sub(MarkerArray, "perception/bins", self._on_bins, LATCHED, callback_group=group)
         self._trajectory_pub = self.create_publisher(JointTrajectory,
                                                      "arm_controller/joint_trajectory", RELIABLE)
         self._joint_request_pub = self.create_publisher(JointTrajectory, "planner/joint_request",
@@ -363,6 +366,10 @@ class TaskNode(Node):
         if stamp is not None:
             self._notify(lambda: self._latest_objects.update({stamp: msg}))
 
+    def _on_bins(self, msg):
+        poses = bin_poses_from_markers(msg.markers, self.cell)
+        self._notify(lambda: self._measured_bins.update(poses))
+
     def _on_detection_status(self, msg):
         values = {v.key: v.value for v in msg.values}
         values["answered_s"] = self.now_s()
@@ -484,6 +491,11 @@ class TaskNode(Node):
 
     def named(self) -> dict:
         return self._named
+
+    def bin_pose(self, name: str) -> BinPose:
+        """The bin where perception last measured it, else its nominal pose."""
+        with self._condition:
+            return self._measured_bins.get(name, self.cell.bins[name].nominal)
 
     def wait_ready(self) -> dict:
         started = time.monotonic()

@@ -45,6 +45,7 @@ from task_node.grasp import (
     keep_yaw,
     largest_footprint_m,
     object_at,
+    tilted_from_walls,
     top_z_m,
     toward_vertical,
     turned_about_z,
@@ -134,6 +135,12 @@ class TaskSettings:
     # less 2 deg for the error of the face's normal (in an offline sample, the seal's full
     # 15 deg made 10 of 25 unreachable tilted faces reachable) [deg].
     reach_tilt_relief_deg: float = 13.0
+    # A lip centre this near a wall of the source bin, on a face within wall_tilt_level_deg of
+    # level: the tool leans wall_tilt_deg away from that wall (grasp.tilted_from_walls). Upright,
+    # the planner found no descend nearer than 22 mm; leaning 12 deg, down to 17.5 mm [m, deg].
+    wall_tilt_within_m: float = 0.023
+    wall_tilt_deg: float = 12.0
+    wall_tilt_level_deg: float = 3.0
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     # Of the transfer, before the source view is clear: earlier, the held object still in the
@@ -1191,6 +1198,9 @@ class BinTransferProgram:
         upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg
                                   if relief_deg is None else relief_deg)
         contact = turned_about_z(keep_yaw(upright, current), np.radians(turn_deg))
+        contact = tilted_from_walls(contact, pick_pose_world, self.io.bin_pose("source"),
+                                    self.settings.wall_tilt_within_m,
+                                    self.settings.wall_tilt_deg, self.settings.wall_tilt_level_deg)
         return {"pose": pick_pose_world,
                 "contact": along_tool_z(contact, self.settings.press_m),
                 "pre": along_tool_z(contact, -self.settings.approach_m)}

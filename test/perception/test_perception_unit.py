@@ -369,31 +369,61 @@ def test_icp_may_not_move_a_measured_face_centre_beyond_the_slack(cell):
     assert pin_to_measured(pulled, jar, 2, rect, rect.centre_world, []) is pulled
 
 
-def test_a_face_by_a_wall_is_picked_above_the_rim_and_refused_below_it(cell, bin_pose):
-    """The wall rule keeps the cup off the walls on the way down. A face well above the rim
-    is reached without going near them: at seed 10 a tea box lying on a wall's top, never
+def test_a_face_by_a_wall_is_picked_off_the_wall_as_far_as_its_face_allows(cell, bin_pose):
+    """Below the rim, a pick nearer a wall than the cup radius + 4.5 mm is moved along its
+    face, up to 4 mm and as far as the face leaves the lip on it (the task leans the tool
+    away from the wall there); what is still nearer is refused. A face well above the rim is
+    reached without going near the walls: at seed 10 a tea box lying on a wall's top, never
     picked for being 20 mm from it, fell out of the bin when the jar under it was lifted."""
+    from perception_node.detector import LEANING_WALL_SPARE_M, MAX_WALL_SHIFT_M, _off_the_walls
+
     soap, shoe = cell.objects["soap_bar"], cell.objects["shoe_box"]
     z0 = floor_z(cell)
     length, width, height = bin_pose.inner_size_m
     camera = cell.cameras[CAMERA]
-    # A soap bar standing on its long narrow side against the +x wall: its 35 mm wide face
-    # centre 18.5 mm from the wall, on the floor or carried above the rim by a shoe box.
-    by_wall_x = length / 2 - 0.0185
+    needed_m = cell.arm.end_effector.cup_radius_m + LEANING_WALL_SPARE_M
+
+    def to_wall_m(pose_world, estimate_pose=bin_pose):
+        local = transform_points(np.linalg.inv(estimate_pose.matrix), pose_world[None, :3, 3])
+        return length / 2 - local[0, 0]
+
+    # A soap bar standing on its long narrow side against the +x wall (its 35 mm wide face
+    # centre 17.5 mm from it) or 1 mm off it, on the floor or carried above the rim by a
+    # shoe box.
     on_side = (0, np.pi / 2, bin_pose.yaw_rad)
-    for above_rim in (True, False):
+    for above_rim, off_wall_m in ((True, 0.001), (False, 0.001), (False, 0.0)):
         bottom_z = z0 + height + 0.01 if above_rim else z0
-        objects = [object_box(soap, in_bin(bin_pose, by_wall_x, 0.0, bottom_z + 0.045),
-                              on_side)]
+        centre = in_bin(bin_pose, length / 2 - 0.0175 - off_wall_m, 0.0, bottom_z + 0.045)
+        objects = [object_box(soap, centre, on_side)]
         if above_rim:  # the shoe box on its 15 cm side, its top 1 cm above the rim
             objects.append(object_box(shoe, in_bin(bin_pose, length / 2 - 0.13, 0.0,
                                                    z0 + height - 0.065),
                                       (np.pi / 2, 0, bin_pose.yaw_rad)))
         rgb, depth = scene(cell, bin_pose, objects, noise_m=0.001)
         detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
-        picked = [p.fit.model.name for p in detection.picks]
-        refused = [r for r in detection.rejected if r.startswith("soap_bar: face centre")]
-        if above_rim:
-            assert picked[:1] == ["soap_bar"] and not refused, (picked, detection.rejected)
+        picks = [p for p in detection.picks if p.fit.model.name == "soap_bar"]
+        assert picks, (above_rim, off_wall_m, detection.rejected)
+        pick = picks[0].tool_pose_world
+        if not above_rim:
+            estimate = detection.bins["source"].pose
+            assert to_wall_m(pick, estimate) >= needed_m - 1e-6
+            # the lip still on the face: its centre within 3.5 mm of the face's centre line
+            assert abs(to_wall_m(pick) - 0.0175 - off_wall_m) < 0.0035, to_wall_m(pick)
+    # The same bar against a bin measured 0.5 mm, then 6 mm nearer it: moved along its
+    # face, then refused (4 mm at most, and no farther than the face leaves the lip on it).
+    fit_pick = picks[0]
+    measured = detection.bins["source"]
+    for nearer_m, refused in ((0.0005, False), (0.006, True)):
+        shifted = BinPose(tuple(np.asarray(measured.pose.center_xy_m) - nearer_m * np.array(
+            [np.cos(measured.pose.yaw_rad), np.sin(measured.pose.yaw_rad)])),
+            measured.pose.yaw_rad, measured.pose.inner_size_m)
+        moved = _off_the_walls(fit_pick, dataclasses.replace(measured, pose=shifted),
+                               cell.arm.end_effector.cup_radius_m)
+        if refused:
+            assert moved is None
         else:
-            assert "soap_bar" not in picked and refused, (picked, detection.rejected)
+            assert moved is not None
+            assert to_wall_m(moved.tool_pose_world, shifted) >= needed_m - 1e-6
+            offset_m = np.linalg.norm(moved.tool_pose_world[:3, 3] -
+                                      fit_pick.tool_pose_world[:3, 3])
+            assert 0.0003 < offset_m <= MAX_WALL_SHIFT_M + 1e-9

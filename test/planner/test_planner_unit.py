@@ -632,9 +632,9 @@ def test_request_pairer_pairs_by_id_in_any_order_and_expires():
 
 def test_bin_poses_read_back_from_perceptions_markers(cell):
     """What perception publishes on perception/bins is what the planner plans with."""
+    from cell_core.bin_markers import bin_poses_from_markers
     from perception_node.bin_detection import BinEstimate
     from perception_node.node import _bin_marker
-    from planner_node.bin_markers import bin_poses_from_markers
 
     measured = {"source": BinPose((0.4412, -0.3598), 0.91, (0.452, 0.318, 0.16)),
                 "target": BinPose((0.4288, 0.3711), 2.20, (0.431, 0.327, 0.16))}

@@ -55,6 +55,11 @@ class FakeIo:
         self.requests += 1
         return f"replan{self.requests}"
 
+    def bin_pose(self, name):
+        from cell_core.description import BinPose
+
+        return BinPose((5.0, 5.0), 0.0, (0.44, 0.32, 0.16))  # far from every pick here
+
 
 def program(io) -> BinTransferProgram:
     return BinTransferProgram(io, TaskSettings(motion_retries=2))
@@ -166,6 +171,49 @@ def test_toward_vertical_relieves_tilt_up_to_the_limit_and_keeps_the_point():
     assert np.allclose(relieved[:3, :3] @ relieved[:3, :3].T, np.eye(3))
     slight = toward_vertical(pose, 45.0)  # never past vertical
     assert slight[2, 2] == pytest.approx(-1.0)
+
+
+def test_a_pick_by_a_wall_is_approached_leaning_away_from_it():
+    """Within wall_tilt_within_m of a wall, on a level face: the tool leans 12 deg into the
+    bin about the lip centre; near two walls (a corner), away from both; a tilted face, or a
+    pick away from the walls, as it was."""
+    from cell_core.description import BinPose
+    from task_node.grasp import tilted_from_walls
+
+    bin_pose = BinPose((0.5, -0.4), np.radians(50.0), (0.44, 0.32, 0.16))
+    to_world = bin_pose.matrix
+
+    def down_at(x_local, y_local):
+        pose = np.eye(4)
+        pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        pose[:3, 3] = (to_world @ [x_local, y_local, 0.07, 1.0])[:3]
+        return pose
+
+    def lean(pose):  # where the tool's up axis (-z) points, in the bin's axes
+        return to_world[:3, :3].T @ -pose[:3, 2]
+
+    by_wall = down_at(0.22 - 0.0175, 0.0)  # 17.5 mm from the +x wall
+    tilted = tilted_from_walls(by_wall, by_wall, bin_pose, 0.023, 12.0, 3.0)
+    np.testing.assert_allclose(tilted[:3, 3], by_wall[:3, 3])  # about the lip centre
+    up = lean(tilted)
+    assert np.degrees(np.arccos(up[2])) == pytest.approx(12.0)
+    assert up[0] < -0.2 and abs(up[1]) < 1e-9  # leaning in, away from the +x wall
+    corner = down_at(-0.22 + 0.02, 0.16 - 0.02)
+    up = lean(tilted_from_walls(corner, corner, bin_pose, 0.023, 12.0, 3.0))
+    assert up[0] > 0.1 and up[1] < -0.1 and up[0] == pytest.approx(-up[1])
+    middle = down_at(0.0, 0.05)
+    np.testing.assert_allclose(tilted_from_walls(middle, middle, bin_pose, 0.023, 12.0, 3.0),
+                               middle)
+    from scipy.spatial.transform import Rotation
+
+    face_tilted = by_wall.copy()  # a face 5 deg off level
+    face_tilted[:3, :3] = Rotation.from_euler("x", 5.0, degrees=True).as_matrix() @ \
+        by_wall[:3, :3]
+    np.testing.assert_allclose(tilted_from_walls(by_wall, face_tilted, bin_pose, 0.023, 12.0,
+                                                 3.0), by_wall)
+    outside = down_at(0.25, 0.0)  # beyond the wall: not this bin's pick
+    np.testing.assert_allclose(tilted_from_walls(outside, outside, bin_pose, 0.023, 12.0, 3.0),
+                               outside)
 
 
 def test_height_grid_round_trips_and_refuses_garbage():
