@@ -25,7 +25,12 @@ from perception_node.height_map import height_grid
 from perception_node.model_fit import CameraView, FitSettings, ObjectFit, fit_face
 from perception_node.pick_point import Pick, pick_on_face, side_pick
 from perception_node.point_cloud import filtered_depth_m, world_points
-from perception_node.segmentation import SegmentationSettings, inside_bin, segment_regions
+from perception_node.segmentation import (
+    SegmentationSettings,
+    inside_bin,
+    segment_regions,
+    split_at_necks,
+)
 
 MAX_FACE_TILT_DEG = 45.0  # the cup seals within 15 deg; the arm tilts the rest (planner decides)
 Z_TIE_M = 0.01  # faces within this height count as equally high
@@ -125,9 +130,14 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
     cup_radius = cell.arm.end_effector.cup_radius_m
     for face in faces:
         fit = fit_face(face, models, valid, view, fitting)
-        if fit is None:
+        if fit is not None:
+            detection.objects.append(fit)
             continue
-        detection.objects.append(fit)
+        # No model fits it: it may be two faces side by side, of one height and colour.
+        for part in split_at_necks(face, points, rgb, segmentation):
+            fit = fit_face(part, models, valid, view, fitting)
+            if fit is not None:
+                detection.objects.append(fit)
     for region in unexplained:  # curved surfaces: a cylinder lying on its side
         fit = fit_lying_cylinder(region, points, rgb, models, view, fitting)
         if fit is not None:

@@ -162,6 +162,37 @@ def _split_planes(points_world, rgb, mask, settings) -> list[Face]:
     return faces
 
 
+def split_at_necks(face: Face, points_world: np.ndarray, rgb: np.ndarray,
+                   settings: SegmentationSettings = SegmentationSettings(),
+                   core_share: float = 0.6) -> list[Face]:
+    """A face that is two or more touching faces of one height and colour (two jars' lids
+    side by side, seed 13) split where it narrows: the cores of the face's distance transform
+    (above ``core_share`` of its maximum) seed one part each, and every pixel goes to the
+    nearest core. A box's face has one core (the ridge along its middle) and is not split;
+    the result is then empty, as it is where a part is too small or not flat."""
+    mask = np.zeros(face.mask.shape, dtype=np.uint8)
+    mask[face.pixels[:, 0], face.pixels[:, 1]] = 1
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    inside_px = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+    cores = (inside_px > core_share * float(inside_px.max())).astype(np.uint8)
+    count, labels = cv2.connectedComponents(cores, connectivity=8)
+    if count <= 2:  # background and one core
+        return []
+    to_core = np.stack([cv2.distanceTransform((labels != k).astype(np.uint8), cv2.DIST_L2, 5)
+                        for k in range(1, count)])
+    nearest = 1 + np.argmin(to_core, axis=0)
+    parts = []
+    for k in range(1, count):
+        part = (mask > 0) & (nearest == k)
+        if part.sum() < settings.min_pixels:
+            return []
+        found = _face(points_world, rgb, part, settings)
+        if found is None:
+            return []
+        parts.append(found)
+    return parts
+
+
 def segment_faces(points_world: np.ndarray, rgb: np.ndarray, bin_pose: BinPose,
                   description: BinDescription,
                   settings: SegmentationSettings = SegmentationSettings()) -> list[Face]:

@@ -228,6 +228,40 @@ def test_standing_cylinder_is_not_taken_for_a_lying_one(cell, bin_pose):
                                    - (z0 + model.size_m[2])) < 0.004
 
 
+def test_two_jars_touching_side_by_side_are_two_objects(cell, bin_pose):
+    """Their lids, of one height and colour, are one region; no model fits it, and it is
+    split where it narrows (seed 13: both jars left in the source bin, "none pickable")."""
+    model = cell.objects["jar"]
+    z0 = floor_z(cell)
+    centres = [in_bin(bin_pose, x, 0.02, z0 + model.size_m[2] / 2)
+               for x in (-model.radius_m, model.radius_m + 0.0005)]
+    rgb, depth = scene(cell, bin_pose, [object_cylinder(model, c, (0, 0, 0)) for c in centres],
+                       noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
+    assert detection.faces == 1  # one region, one plane
+    assert [o.model.name for o in detection.objects] == ["jar", "jar"], detection.rejected
+    found = sorted(o.pose_world[:3, 3].tolist() for o in detection.objects)
+    for seen, truth in zip(found, sorted(c.tolist() for c in centres), strict=True):
+        assert np.linalg.norm(np.subtract(seen, truth)[:2]) < 0.005, (seen, truth)
+    assert len(detection.picks) == 2
+
+
+def test_a_box_face_is_not_split_along_its_middle(cell, bin_pose):
+    from perception_node.segmentation import segment_faces, split_at_necks
+
+    shoe = cell.objects["shoe_box"]
+    z0 = floor_z(cell)
+    rgb, depth = scene(cell, bin_pose, [object_box(shoe, in_bin(bin_pose, 0.0, 0.0, z0 + 0.05),
+                                                   (0, 0, bin_pose.yaw_rad + 0.3))],
+                       noise_m=0.001)
+    points = world_points(filtered_depth_m(depth), cell.cameras[CAMERA].camera_matrix,
+                          cell.cameras[CAMERA].extrinsics.matrix)
+    faces = segment_faces(points, rgb, bin_pose, cell.bins["source"])
+    assert len(faces) == 1
+    assert split_at_necks(faces[0], points, rgb) == []
+
+
 def test_height_grid_shows_the_pile_and_the_floor(cell, bin_pose):
     z0 = floor_z(cell)
     shoe = cell.objects["shoe_box"]
