@@ -641,15 +641,15 @@ class BinTransferProgram:
             lifted = self._execute_replanning(
                 lift, lambda path=lift_path, pace=pace: io.plan_cartesian(
                     io.current_q(), path, f"start=planned{pace}"), "lift", record)
+            if not self._held_after_lift(record, pick, attempts_by_object, lifted,
+                                         above_source):
+                detection_key = self._sense(io.now_s())
+                continue
             if not raise_m:
                 self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
                            record)
             elif settings.mode == "async" and lifted is not lift:  # it ended elsewhere
                 transfer_key = self._request_transfer(lifted.final_q, spot, named, pace)
-            if not self._held_after_lift(record, pick, attempts_by_object, lifted,
-                                         above_source):
-                detection_key = self._sense(io.now_s())
-                continue
             if settings.mode != "async":  # the transfer and the first lowering, no more
                 transfer_key, place_keys, return_key = self._request_place(
                     above_source, spot, named, held, box[2], pace,
@@ -845,8 +845,8 @@ class BinTransferProgram:
         """False when the vacuum was lost during the lift: the object came off the cup over
         the source bin and fell back into it. Then nothing is carried to the target and back
         (5 s a time, four times in a row for a shoe box at seed 0): the suction goes off, the
-        arm goes onto above_source where the lift ended above it, the attempt counts against
-        the object, and the caller looks again."""
+        arm goes onto above_source where the lift ended off it (raised, or in another
+        posture), the attempt counts against the object, and the caller looks again."""
         if self.io.vacuum():
             return True
         record.result = "dropped"
