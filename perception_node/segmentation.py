@@ -20,6 +20,8 @@ import open3d
 from cell_core.description import BinDescription, BinPose
 from cell_core.poses import invert, transform_points
 
+MAX_PARTS = 4  # a face split into more parts than this is ragged, not touching faces
+
 
 @dataclass(frozen=True)
 class SegmentationSettings:
@@ -170,20 +172,24 @@ def split_at_necks(face: Face, points_world: np.ndarray, rgb: np.ndarray,
     (above ``core_share`` of its maximum) seed one part each, and every pixel goes to the
     nearest core. A box's face has one core (the ridge along its middle) and is not split;
     the result is then empty, as it is where a part is too small or not flat."""
-    mask = np.zeros(face.mask.shape, dtype=np.uint8)
-    mask[face.pixels[:, 0], face.pixels[:, 1]] = 1
+    # In the face's bounding box (with a margin for the closing), not the whole image.
+    top, left = np.maximum(face.pixels.min(axis=0) - 2, 0)
+    bottom, right = np.minimum(face.pixels.max(axis=0) + 3, face.mask.shape[:2])
+    mask = np.zeros((bottom - top, right - left), dtype=np.uint8)
+    mask[face.pixels[:, 0] - top, face.pixels[:, 1] - left] = 1
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     inside_px = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
     cores = (inside_px > core_share * float(inside_px.max())).astype(np.uint8)
     count, labels = cv2.connectedComponents(cores, connectivity=8)
-    if count <= 2:  # background and one core
+    if not 3 <= count <= MAX_PARTS + 1:  # background and one core, or a ragged region
         return []
     to_core = np.stack([cv2.distanceTransform((labels != k).astype(np.uint8), cv2.DIST_L2, 5)
                         for k in range(1, count)])
     nearest = 1 + np.argmin(to_core, axis=0)
     parts = []
     for k in range(1, count):
-        part = (mask > 0) & (nearest == k)
+        part = np.zeros(face.mask.shape, dtype=bool)
+        part[top:bottom, left:right] = (mask > 0) & (nearest == k)
         if part.sum() < settings.min_pixels:
             return []
         found = _face(points_world, rgb, part, settings)
