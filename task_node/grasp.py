@@ -63,8 +63,9 @@ def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bi
                       within_m: float, tilt_deg: float, level_deg: float) -> np.ndarray:
     """The contact pose turned by ``tilt_deg`` about the lip centre so the tool leans away
     from each wall of ``bin_pose`` (a ``BinPose``) the lip centre is within ``within_m`` of:
-    the tool's 18 mm extrusion, upright, touches a wall 22 mm from the lip centre, and a soap
-    bar on its side against a wall has its face centre 17.5 mm from it. The cup still seals:
+    upright, the tool's 18 mm extrusion comes within the planner's 3 mm padding of a wall
+    nearer the lip centre than 22 mm, and a soap bar on its side against a wall has its face
+    centre 17.5 mm from it. The cup still seals:
     turned only where the face itself (``face_pose_world``, z into the face) is within
     ``level_deg`` of level, so tilt and face add to less than the seal's 15 deg."""
     face_tilt_deg = np.degrees(np.arccos(np.clip(-face_pose_world[2, 2], -1.0, 1.0)))
