@@ -68,6 +68,17 @@ class BinPose:
         """T_world_bin: origin at the inner floor centre's projection on the table."""
         return yaw_matrix((*self.center_xy_m, 0.0), self.yaw_rad)
 
+    def in_bin(self, point_world: np.ndarray) -> np.ndarray:
+        """(3,): the world point in the bin's frame [m]."""
+        matrix = self.matrix
+        return matrix[:3, :3].T @ (np.asarray(point_world, dtype=float) - matrix[:3, 3])
+
+    def wall_clearances_m(self, point_world: np.ndarray) -> np.ndarray:
+        """(2,): how far the point lies inside the length and the width walls [m] (negative:
+        beyond them)."""
+        half = np.asarray(self.inner_size_m[:2], dtype=float) / 2
+        return half - np.abs(self.in_bin(point_world)[:2])
+
 
 @dataclass(frozen=True)
 class BinDescription:

@@ -160,7 +160,7 @@ def detect_bin_contents(cell: CellDescription, camera_name: str, rgb: np.ndarray
             near = pick
             pick = _off_the_walls(near, estimate, cup_radius)
             if pick is None:
-                clearance = _wall_clearances_m(estimate, near.tool_pose_world[:3, 3]).min()
+                clearance = estimate.pose.wall_clearances_m(near.tool_pose_world[:3, 3]).min()
                 detection.rejected.append(
                     f"{fit.model.name}: pick {1000 * clearance:.0f} mm from a wall")
                 continue
@@ -254,7 +254,7 @@ def _unreachable(cell: CellDescription, estimate: BinEstimate, fit: ObjectFit,
     if not inner <= radius <= outer:
         return f"outside the reachable annulus ({radius:.2f} m from the base)"
     if fit.lying_cylinder:  # picked on its top line, which no tool lean frees of a wall
-        clearance = _wall_clearances_m(estimate, centre).min()
+        clearance = estimate.pose.wall_clearances_m(centre).min()
         if clearance < cell.arm.end_effector.cup_radius_m + UPRIGHT_WALL_SPARE_M and \
                 not _above_rim(cell, fit, rim_z_m):
             return f"face centre {1000 * clearance:.0f} mm from a wall"
@@ -269,13 +269,6 @@ def _above_rim(cell: CellDescription, fit: ObjectFit, rim_z_m: float) -> bool:
         ABOVE_RIM_MARGIN_M
 
 
-def _wall_clearances_m(estimate: BinEstimate, point_world: np.ndarray) -> np.ndarray:
-    """(2,): how far the point lies inside the bin's length and width walls [m]."""
-    local = transform_points(invert(estimate.pose.matrix), point_world[None])[0]
-    half = np.asarray(estimate.pose.inner_size_m[:2], dtype=float) / 2
-    return half - np.abs(local[:2])
-
-
 def _off_the_walls(pick: Pick, estimate: BinEstimate, cup_radius_m: float) -> Pick | None:
     """The pick moved up to MAX_WALL_SHIFT_M away from a wall it is nearer than the cup radius
     plus LEANING_WALL_SPARE_M, as far as the model's face leaves the lip on it (a soap bar on
@@ -284,11 +277,11 @@ def _off_the_walls(pick: Pick, estimate: BinEstimate, cup_radius_m: float) -> Pi
     the tool off the wall."""
     needed_m = cup_radius_m + LEANING_WALL_SPARE_M
     position = pick.tool_pose_world[:3, 3].copy()
-    clearances = _wall_clearances_m(estimate, position)
+    clearances = estimate.pose.wall_clearances_m(position)
     if clearances.min() >= needed_m:
         return pick
     fit = pick.fit
-    local = transform_points(invert(estimate.pose.matrix), position[None])[0]
+    local = estimate.pose.in_bin(position)
     face_axes = [axis for axis in range(3) if axis != fit.face_axis]
     normal = fit.face.normal_world
     for axis in (0, 1):
@@ -306,7 +299,7 @@ def _off_the_walls(pick: Pick, estimate: BinEstimate, cup_radius_m: float) -> Pi
             float((position - fit.pose_world[:3, 3]) @ inward)
         shift_m = min(short_m, MAX_WALL_SHIFT_M, max(room_m, 0.0))
         position = position + inward * shift_m
-    if _wall_clearances_m(estimate, position).min() < needed_m - 1e-6:
+    if estimate.pose.wall_clearances_m(position).min() < needed_m - 1e-6:
         return None
     tool = pick.tool_pose_world.copy()
     tool[:3, 3] = position

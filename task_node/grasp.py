@@ -71,16 +71,15 @@ def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bi
     face_tilt_deg = np.degrees(np.arccos(np.clip(-face_pose_world[2, 2], -1.0, 1.0)))
     if face_tilt_deg > level_deg:
         return contact_world.copy()
-    bin_world = bin_pose.matrix
-    local = bin_world[:3, :3].T @ (contact_world[:3, 3] - bin_world[:3, 3])
-    half = np.asarray(bin_pose.inner_size_m[:2], dtype=float) / 2
+    local = bin_pose.in_bin(contact_world[:3, 3])
+    clearances = bin_pose.wall_clearances_m(contact_world[:3, 3])
     inward_local = np.zeros(3)
     for axis in (0, 1):
-        if abs(local[axis]) < half[axis] and half[axis] - abs(local[axis]) < within_m:
+        if 0.0 < clearances[axis] < within_m:
             inward_local[axis] = -np.sign(local[axis])
     if not inward_local.any():
         return contact_world.copy()
-    inward = bin_world[:3, :3] @ inward_local
+    inward = bin_pose.matrix[:3, :3] @ inward_local
     lean_axis = np.cross([0.0, 0.0, 1.0], inward)  # turns up toward inward: the tool leans in
     turn = Rotation.from_rotvec(lean_axis / np.linalg.norm(lean_axis) * np.radians(tilt_deg))
     tilted = contact_world.copy()
