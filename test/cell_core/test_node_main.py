@@ -12,6 +12,8 @@ import subprocess
 import sys
 import textwrap
 
+from cell_launcher.processes import node_environment
+
 _SCRIPT = textwrap.dedent(
     """
     import sys
@@ -37,18 +39,20 @@ _SCRIPT = textwrap.dedent(
 )
 
 
-def _run(case: str) -> subprocess.CompletedProcess:
+def _run(case: str, domain_id: int) -> subprocess.CompletedProcess:
+    """The probe node in its own process (reaped by ``run``'s timeout), in this session's
+    domain, discovery on this host only."""
     return subprocess.run([sys.executable, "-c", _SCRIPT, case], capture_output=True, text=True,
-                          timeout=60)
+                          timeout=60, env=node_environment(domain_id))
 
 
-def test_a_call_failing_on_the_shut_down_context_is_a_clean_stop():
-    result = _run("shutdown")
+def test_a_call_failing_on_the_shut_down_context_is_a_clean_stop(domain_id):
+    result = _run("shutdown", domain_id)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "during shutdown" in result.stderr, result.stderr[-2000:]
 
 
-def test_a_failure_while_the_context_is_up_still_ends_the_node_with_its_error():
-    result = _run("fail")
+def test_a_failure_while_the_context_is_up_still_ends_the_node_with_its_error(domain_id):
+    result = _run("fail", domain_id)
     assert result.returncode != 0
     assert "RuntimeError: a real failure" in result.stderr, result.stderr[-2000:]
