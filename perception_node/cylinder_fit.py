@@ -3,12 +3,15 @@ segmentation could not explain, and picked on the top line of the side.
 
 A can poured into a tote usually ends up lying down. Its side is not a plane, so segmentation
 leaves it out; here the region's points are fitted with a circle in the plane across each
-candidate horizontal axis (an algebraic Kasa fit per axis, then the best axis refined), the
-radius and colour are matched to the catalogued cylinders, the length along the axis is
-checked, the pose is confirmed against the depth image (``depth_consistency``, the same test
-as for flat faces), and the pick is the highest line of the side at the middle of the visible
-length, approached straight down. A bellows cup seals there: across its lip a 66 mm can sags
-2.6 mm, within the bellows' compliance.
+candidate axis (an algebraic Kasa fit per axis, then the best axis refined), the radius and
+colour are matched to the catalogued cylinders, the length along the axis is checked, the pose
+is confirmed against the depth image (``depth_consistency``, the same test as for flat faces),
+and the pick is the highest line of the side at the middle of the visible length, approached
+square to the side. The axes tried lean up to ``max_tilt_deg`` from level: a cylinder lying
+on the pile, one end on what is under it, is not level (at seed 15 a jar lay 13 deg from
+level on top of the pile; fitted about level axes only, its side was no circle, it was never
+picked, and it rolled out of the bin when what it lay on was lifted). A bellows cup seals on
+the top line: across its lip a 66 mm can sags 2.6 mm, within the bellows' compliance.
 """
 
 from __future__ import annotations
@@ -33,7 +36,10 @@ from perception_node.segmentation import Face
 @dataclass(frozen=True)
 class CylinderSettings:
     min_points: int = 80
-    axis_step_deg: float = 3.0
+    axis_step_deg: float = 6.0  # the coarse axis search's step, refined three times by 3
+    max_tilt_deg: float = 21.0  # the axis leans at most this from level
+    coarse_points: int = 200  # the coarse axis search fits at most this many points
+    fine_points: int = 1500  # ... and its refinement this many
     radius_tolerance_m: float = 0.006
     max_rms_m: float = 0.0025
     min_visible_length: float = 0.5  # of the model's height
@@ -44,45 +50,70 @@ class CylinderSettings:
 
 
 DEFAULT_CYLINDER = CylinderSettings()
+RIDGE = 1e-12  # added to the circle fits' normal equations
 
 
-def _circle(u: np.ndarray, v: np.ndarray):
-    """(centre_u, centre_v, radius, rms) of the least-squares circle (Kasa)."""
-    design = np.stack([2 * u, 2 * v, np.ones_like(u)], axis=1)
-    (cu, cv, c), *_ = np.linalg.lstsq(design, u * u + v * v, rcond=None)
-    radius = float(np.sqrt(max(c + cu * cu + cv * cv, 0.0)))
-    rms = float(np.sqrt(np.mean((np.hypot(u - cu, v - cv) - radius) ** 2)))
-    return float(cu), float(cv), radius, rms
+def _circles(u: np.ndarray, v: np.ndarray):
+    """(centre_u, centre_v, radius, rms), each (K,), of the least-squares circle (Kasa) through
+    each column of the (N, K) coordinates: the normal equations, solved for every column at
+    once."""
+    n = u.shape[0]
+    w = u * u + v * v
+    su, sv, sw = u.sum(axis=0), v.sum(axis=0), w.sum(axis=0)
+    normal = np.stack([np.stack([4 * (u * u).sum(axis=0), 4 * (u * v).sum(axis=0), 2 * su], -1),
+                       np.stack([4 * (u * v).sum(axis=0), 4 * (v * v).sum(axis=0), 2 * sv], -1),
+                       np.stack([2 * su, 2 * sv, np.full_like(su, n)], -1)], axis=-2)
+    rhs = np.stack([2 * (u * w).sum(axis=0), 2 * (v * w).sum(axis=0), sw], axis=-1)
+    normal = normal + RIDGE * np.eye(3)  # points on one line: a poor circle, not an error
+    cu, cv, c = np.linalg.solve(normal, rhs[..., None])[..., 0].T
+    radius = np.sqrt(np.maximum(c + cu * cu + cv * cv, 0.0))
+    rms = np.sqrt(np.mean((np.hypot(u - cu, v - cv) - radius) ** 2, axis=0))
+    return cu, cv, radius, rms
 
 
-def _axes(theta: float):
-    axis = np.array([np.cos(theta), np.sin(theta), 0.0])
-    across = np.array([-np.sin(theta), np.cos(theta), 0.0])
-    return axis, across
+def _axes(theta, tilt=0.0):
+    """(axis, across, up), each (..., 3), for axes ``theta`` from world x about z, leaning
+    ``tilt`` up from level (scalars or arrays): across is level, up is square to both (the top
+    line's normal)."""
+    theta, tilt = np.broadcast_arrays(np.asarray(theta, float), np.asarray(tilt, float))
+    c, s, ct, st = np.cos(theta), np.sin(theta), np.cos(tilt), np.sin(tilt)
+    axis = np.stack([ct * c, ct * s, st], axis=-1)
+    across = np.stack([-s, c, np.zeros_like(c)], axis=-1)
+    up = np.stack([-st * c, -st * s, ct], axis=-1)  # axis x across
+    return axis, across, up
 
 
 def _best_axis(points: np.ndarray, radius_m: float, settings: CylinderSettings):
-    """The horizontal axis direction whose cross-section is the best circle of about
-    ``radius_m``: (theta, centre_u, centre_v, radius, rms) or None."""
-    up = points[:, 2]
+    """The axis direction (at most ``max_tilt_deg`` from level) whose cross-section is the
+    best circle of about ``radius_m``: (theta, tilt, centre_across, centre_up, radius, rms) or
+    None. Coarse on a subsample of the points, then refined on a larger one."""
+    mean = points.mean(axis=0)
+    centred = points - mean  # the normal equations stay well conditioned
 
-    def fit(theta):
-        _, across = _axes(theta)
-        return (theta, *_circle(points @ across, up))
+    def best(on, thetas, tilts):
+        _, across, up = (a.T for a in _axes(thetas, tilts))
+        cu, cv, radius, rms = _circles(on @ across, on @ up)
+        i = int(np.argmin(rms + 0.5 * np.abs(radius - radius_m)))
+        return (float(thetas[i]), float(tilts[i]), float(cu[i] + mean @ across[:, i]),
+                float(cv[i] + mean @ up[:, i]), float(radius[i]), float(rms[i]))
 
-    def score(result):
-        _, _, _, radius, rms = result
-        return rms + 0.5 * abs(radius - radius_m)
-
-    coarse = [fit(t) for t in np.radians(np.arange(0.0, 180.0, settings.axis_step_deg))]
-    best = min(coarse, key=score)
     step = np.radians(settings.axis_step_deg)
-    fine = [fit(best[0] + d) for d in np.linspace(-step, step, 7)]
-    best = min(fine + [best], key=score)
-    _, _, _, radius, rms = best
+    limit = np.radians(settings.max_tilt_deg)
+    thetas, tilts = np.meshgrid(np.arange(0.0, np.pi, step),
+                                np.arange(-limit, limit + 1e-9, step), indexing="ij")
+    found = best(centred[::max(1, len(points) // settings.coarse_points)], thetas.ravel(),
+                 tilts.ravel())
+    fine_on = centred[::max(1, len(points) // settings.fine_points)]
+    for _ in range(3):  # refine about the best, each time on a finer step
+        d_theta, d_tilt = np.meshgrid(np.linspace(-step, step, 7), np.linspace(-step, step, 7),
+                                      indexing="ij")
+        found = best(fine_on, found[0] + d_theta.ravel(),
+                     np.clip(found[1] + d_tilt.ravel(), -limit, limit))
+        step /= 3
+    *_, radius, rms = found
     if abs(radius - radius_m) > settings.radius_tolerance_m or rms > settings.max_rms_m:
         return None
-    return best
+    return found
 
 
 def fit_lying_cylinder(mask: np.ndarray, points_world: np.ndarray, rgb: np.ndarray,
@@ -104,8 +135,8 @@ def fit_lying_cylinder(mask: np.ndarray, points_world: np.ndarray, rgb: np.ndarr
         found = _best_axis(points, model.radius_m, settings)
         if found is None:
             continue
-        theta, cu, cv, radius, rms = found
-        axis, across = _axes(theta)
+        theta, tilt, cu, cv, radius, rms = found
+        axis, across, up = _axes(theta, tilt)
         along = points @ axis
         low, high = np.percentile(along, [2, 98])
         visible_m = float(high - low)
@@ -118,23 +149,22 @@ def fit_lying_cylinder(mask: np.ndarray, points_world: np.ndarray, rgb: np.ndarr
         candidates = []
         for shift in {0.0, spare, -spare}:
             middle = (low + high) / 2 + shift
-            pose = _pose(axis, across, cu, cv, middle)
+            pose = _pose(axis, across, up, cu, cv, middle)
             support, violation = depth_consistency(model, pose, view)
             candidates.append((support - 3 * violation, support, violation, pose, middle))
         _, support, violation, pose, middle = max(candidates, key=lambda c: c[0])
         if support < settings.min_support or violation > settings.max_violation:
             continue
         visible_middle = (low + high) / 2
-        top = pose[:3, 3] + np.array([0.0, 0.0, model.radius_m])
+        top = pose[:3, 3] + up * model.radius_m
         top = top + axis * (visible_middle - middle)  # on the part the camera saw
         near_top = (np.abs(along - visible_middle) < height / 4) & \
             (np.abs(points @ across - cu) < settings.top_line_halfwidth_m)
         if not near_top.any():
             continue
-        face = Face(np.stack([rows, cols], axis=1), points, np.array([0.0, 0.0, 1.0]), top,
-                    rms, rgb[rows, cols].mean(axis=0), mask)
-        rectangle = FaceRectangle(top, axis, across, np.array([0.0, 0.0, 1.0]), visible_m,
-                                  2 * radius)
+        face = Face(np.stack([rows, cols], axis=1), points, up, top, rms,
+                    rgb[rows, cols].mean(axis=0), mask)
+        rectangle = FaceRectangle(top, axis, across, up, visible_m, 2 * radius)
         fit = ObjectFit(model, pose, face, rectangle, face_axis=0, fitness=1.0, rmse_m=rms,
                         size_error_m=abs(radius - model.radius_m), support=support,
                         violation=violation, lying_cylinder=True)
@@ -143,21 +173,22 @@ def fit_lying_cylinder(mask: np.ndarray, points_world: np.ndarray, rgb: np.ndarr
     return best
 
 
-def _pose(axis: np.ndarray, across: np.ndarray, centre_u: float, centre_v: float,
-          middle: float) -> np.ndarray:
-    """Object frame: z along the cylinder's axis, x up, origin at its centre."""
+def _pose(axis: np.ndarray, across: np.ndarray, up: np.ndarray, centre_across: float,
+          centre_up: float, middle: float) -> np.ndarray:
+    """Object frame: z along the cylinder's axis, x ``up`` (square to it), origin at its
+    centre."""
     pose = np.eye(4)
-    up = np.array([0.0, 0.0, 1.0])
     pose[:3, 0], pose[:3, 2] = up, axis
     pose[:3, 1] = np.cross(axis, up)
-    pose[:3, 3] = middle * axis + centre_u * across + centre_v * up
+    pose[:3, 3] = middle * axis + centre_across * across + centre_up * up
     return pose
 
 
 def top_line_tool_pose(fit: ObjectFit) -> np.ndarray:
-    """Tool pose on the top line of a lying cylinder: pointing down, x along the axis."""
+    """Tool pose on the top line of a lying cylinder: square to the side (pointing down where
+    the cylinder lies level), x along the axis."""
     tool = np.eye(4)
-    tool[:3, 2] = np.array([0.0, 0.0, -1.0])
+    tool[:3, 2] = -fit.rectangle.normal_world
     tool[:3, 0] = fit.rectangle.long_axis_world
     tool[:3, 1] = np.cross(tool[:3, 2], tool[:3, 0])
     tool[:3, 3] = fit.rectangle.centre_world

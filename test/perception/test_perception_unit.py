@@ -189,27 +189,36 @@ def test_soap_bar_on_its_side_is_picked_on_its_narrow_face(cell, bin_pose):
     assert abs(pick.tool_pose_world[2, 3] - (z0 + 0.06)) < 0.004  # on the 60 mm high top
 
 
-@pytest.mark.parametrize("name, yaw", [("can", 0.3), ("jar", 1.4)])
-def test_lying_cylinder_is_fitted_and_picked_on_its_top_line(cell, bin_pose, name, yaw):
-    model = cell.objects[name]
-    z0 = floor_z(cell)
-    centre = in_bin(bin_pose, 0.03, -0.02, z0 + model.radius_m)
-    rpy = (np.pi / 2, 0.0, bin_pose.yaw_rad + yaw)  # axis horizontal
-    neighbour = object_box(cell.objects["tea_box"], in_bin(bin_pose, -0.12, 0.08, z0 + 0.03),
+def _lying_cylinder_and_pick(cell, bin_pose, model, centre, rpy, tea_box_xy):
+    """(fit, pick) of the ``model`` cylinder at ``centre``, ``rpy``, seen with a tea box lying
+    at ``tea_box_xy`` in the bin; fails where it is not fitted as a lying cylinder."""
+    neighbour = object_box(cell.objects["tea_box"],
+                           in_bin(bin_pose, *tea_box_xy, floor_z(cell) + 0.03),
                            (0.0, 0.0, bin_pose.yaw_rad))
     rgb, depth = scene(cell, bin_pose, [object_cylinder(model, centre, rpy), neighbour],
                        noise_m=0.001)
     camera = cell.cameras[CAMERA]
     detection = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix)
     fits = {f.model.name: f for f in detection.objects}
-    assert name in fits, detection.rejected
-    fit = fits[name]
+    assert model.name in fits, detection.rejected
+    fit = fits[model.name]
     assert fit.lying_cylinder
+    pick = next((p for p in detection.picks if p.fit is fit), None)
+    assert pick is not None, detection.rejected
+    return fit, pick
+
+
+@pytest.mark.parametrize("name, yaw", [("can", 0.3), ("jar", 1.4)])
+def test_lying_cylinder_is_fitted_and_picked_on_its_top_line(cell, bin_pose, name, yaw):
+    model = cell.objects[name]
+    z0 = floor_z(cell)
+    centre = in_bin(bin_pose, 0.03, -0.02, z0 + model.radius_m)
+    rpy = (np.pi / 2, 0.0, bin_pose.yaw_rad + yaw)  # axis horizontal
+    fit, pick = _lying_cylinder_and_pick(cell, bin_pose, model, centre, rpy, (-0.12, 0.08))
     truth_axis = Rotation.from_euler("xyz", rpy).as_matrix()[:, 2]
     assert abs(float(fit.pose_world[:3, 2] @ truth_axis)) > np.cos(np.radians(3.0))
     # Across the axis and in height the centre is fixed by the circle; along it, by the ends.
     assert np.linalg.norm(fit.pose_world[:3, 3] - centre) < 0.006
-    pick = next(p for p in detection.picks if p.fit is fit)
     top = centre + np.array([0.0, 0.0, model.radius_m])
     assert np.linalg.norm(pick.tool_pose_world[:3, 3] - top) < 0.008
     assert pick.tool_pose_world[2, 2] < -0.99  # straight down onto the top line
@@ -226,6 +235,38 @@ def test_standing_cylinder_is_not_taken_for_a_lying_one(cell, bin_pose):
     assert [f.lying_cylinder for f in detection.objects] == [False], detection.rejected
     assert detection.picks and abs(detection.picks[0].tool_pose_world[2, 3]
                                    - (z0 + model.size_m[2])) < 0.004
+
+
+@pytest.mark.parametrize("name, yaw, tilt_deg", [("jar", 0.4, 13.0), ("jar", 1.9, -10.0),
+                                                 ("can", 2.6, 15.0)])
+def test_a_lying_cylinder_tilted_on_the_pile_is_fitted_along_its_tilt(cell, bin_pose, name, yaw,
+                                                                      tilt_deg):
+    """At seed 15 a jar lay on its side on top of the pile, its axis 13 deg from level. Fitted
+    only about level axes, its side was no circle; it was never picked, and rolled out of the
+    bin when what it lay on was lifted. The fit searches tilted axes, and the pick on its top
+    line is square to the side."""
+    model = cell.objects[name]
+    z0 = floor_z(cell)
+    tilt = np.radians(tilt_deg)
+    heading = bin_pose.yaw_rad + yaw
+    axis = np.array([np.cos(tilt) * np.cos(heading), np.cos(tilt) * np.sin(heading),
+                     np.sin(tilt)])
+    up = np.array([-np.sin(tilt) * np.cos(heading), -np.sin(tilt) * np.sin(heading),
+                   np.cos(tilt)])  # perpendicular to the axis, the side's top line's normal
+    rotation = np.stack([up, np.cross(axis, up), axis], axis=1)
+    # Its low end's rim just above the floor (what holds the other end up is left out).
+    lowest = model.size_m[2] / 2 * abs(np.sin(tilt)) + model.radius_m * np.cos(tilt)
+    centre = in_bin(bin_pose, 0.02, 0.01, z0 + lowest + 0.002)
+    rpy = Rotation.from_matrix(rotation).as_euler("xyz")
+    fit, pick = _lying_cylinder_and_pick(cell, bin_pose, model, centre, rpy, (-0.13, -0.07))
+    assert abs(float(fit.pose_world[:3, 2] @ axis)) > np.cos(np.radians(3.0))
+    assert np.linalg.norm(fit.pose_world[:3, 3] - centre) < 0.008
+    # On the top line, within the part the camera saw, with the cup square to the side.
+    offset = pick.tool_pose_world[:3, 3] - centre
+    along = float(offset @ axis)
+    assert abs(along) < model.size_m[2] / 2 - model.radius_m / 2
+    assert np.linalg.norm(offset - along * axis - model.radius_m * up) < 0.004
+    assert float(pick.tool_pose_world[:3, 2] @ -up) > np.cos(np.radians(3.0))
 
 
 def test_two_jars_touching_side_by_side_are_two_objects(cell, bin_pose):
