@@ -863,8 +863,15 @@ class TaskNode(Node):
             reason = self.program.run()
         except (TaskFailed, CellError) as error:
             reason = f"failed: {error}"
-            self.get_logger().error(reason)
-        self._publish_report(reason)
+            if self.context.ok():
+                self.get_logger().error(reason)
+        if not self.context.ok():  # the node is shutting down: no one to tell, and no way
+            return
+        try:
+            self._publish_report(reason)
+        except Exception:  # the context went down while publishing (RCLError)
+            if self.context.ok():
+                raise
 
     def _publish_report(self, reason: str) -> None:
         program = self.program
