@@ -494,8 +494,12 @@ class TaskNode(Node):
 
     def bin_pose(self, name: str) -> BinPose:
         """The bin where perception last measured it, else its nominal pose."""
+        return self.measured_bin_pose(name) or self.cell.bins[name].nominal
+
+    def measured_bin_pose(self, name: str) -> BinPose | None:
+        """The bin as perception last measured it (pose and inner size); None before."""
         with self._condition:
-            return self._measured_bins.get(name, self.cell.bins[name].nominal)
+            return self._measured_bins.get(name)
 
     def wait_ready(self) -> dict:
         started = time.monotonic()

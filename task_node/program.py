@@ -159,7 +159,8 @@ class TaskSettings:
     plan_timeout_s: float = 10.0
     detect_timeout_s: float = 10.0
     target_rim_z_m: float = 0.17  # world height of the target bin's rim [m]
-    # The target bin's smallest inner length and width (nominal less the scene spread) [m]
+    # The target bin's smallest inner length and width (nominal less the scene spread) [m]:
+    # placements keep inside it until perception has measured the bin
     target_inner_size_m: tuple[float, float] = (0.41, 0.29)
     place_wall_margin_m: float = 0.02  # a placed footprint's clearance from the walls [m]
     # ... where the object will stand above the rim, if any spot allows it [m]
@@ -1107,7 +1108,7 @@ class BinTransferProgram:
             choice = choose_place(
                 self._target_heights, self._unseen_placements,
                 {n: self.io.tool_pose(named[n]) for n in slots}, footprint[:2],
-                settings.target_inner_size_m, settings.place_wall_margin_m,
+                self._target_inner_size_m(), settings.place_wall_margin_m,
                 settings.place_reach_m, settings.target_rim_z_m, height_m=box[2],
                 high_wall_margin_m=settings.place_high_wall_margin_m,
                 footprint_yaw_rad=footprint[2], keep_free_m=keep_free_m)
@@ -1115,6 +1116,18 @@ class BinTransferProgram:
                 return choice
         slot = min(slots, key=lambda n: self._placed_area.get(n, 0.0))
         return PlaceChoice(slot, self.io.tool_pose(named[slot])[:2, 3].copy(), None)
+
+    def _target_inner_size_m(self) -> tuple[float, float]:
+        """The target bin's inner length and width placements keep inside (less their wall
+        margin): as perception measured them (within 6 mm), else the smallest the cell allows.
+        With the smallest, seed 10's target (0.44 x 0.32 m) lost 3 cm each way: past a tea
+        box, no floor was left that kept the shoe box's room, so a cereal box went down askew
+        in the middle (the cup's turn spared), the shoe box onto it, tilted, and the jar set
+        on the shoe box rolled out of the bin."""
+        measured = self.io.measured_bin_pose("target")
+        if measured is None:
+            return self.settings.target_inner_size_m
+        return float(measured.inner_size_m[0]), float(measured.inner_size_m[1])
 
     def _request_place(self, above_source, spot: PlaceChoice, named, held, height_m,
                        pace: str = "", transfer_from=None, footprint_m=None,

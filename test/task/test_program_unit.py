@@ -55,10 +55,15 @@ class FakeIo:
         self.requests += 1
         return f"replan{self.requests}"
 
+    measured_bins: dict = {}
+
     def bin_pose(self, name):
         from cell_core.description import BinPose
 
         return BinPose((5.0, 5.0), 0.0, (0.44, 0.32, 0.16))  # far from every pick here
+
+    def measured_bin_pose(self, name):
+        return self.measured_bins.get(name)
 
 
 def program(io) -> BinTransferProgram:
@@ -147,6 +152,26 @@ def test_place_spot_after_a_look_is_off_the_pile_and_counts_what_was_let_go_sinc
     task._unseen_placements = [  # all of the +x half
         LetGo(3, np.array([0.1, 0.0]), np.array([1.0, 0.0]), (0.2, 0.32), 0.3)]
     assert task._place_spot(named, (0.06, 0.06, 0.04)).support_z_m == pytest.approx(0.12)
+
+
+def test_placements_keep_inside_the_target_bin_perception_measured():
+    """Before perception has measured the target bin, a placement keeps inside the smallest
+    bin the cell allows; after, inside the bin as measured (seed 10's, 3 cm larger each way,
+    had room on its floor that the smallest did not)."""
+    from cell_core.description import BinPose
+    from cell_core.height_grid import HeightGrid
+    io = PlanarIo({})
+    task = program(io)
+    task._target_heights = HeightGrid((0.0, 0.0), 0.0, 0.04, np.full((11, 8), 0.01))
+    named = {"above_source": np.zeros(2), "above_target": np.zeros(2)}
+    long_box = (0.39, 0.2, 0.05)  # longer than the smallest bin less its wall margins
+    assert task._place_spot(named, long_box).support_z_m is None  # fits nowhere: a slot
+    io.measured_bins = {"target": BinPose((0.0, 0.0), 0.0, (0.44, 0.32, 0.16))}
+    spot = task._place_spot(named, long_box)
+    assert spot.support_z_m == pytest.approx(0.01)
+    assert abs(spot.xy_world[0]) <= 0.44 / 2 - 0.02 - 0.39 / 2 + 1e-9
+    io.measured_bins = {"target": BinPose((0.0, 0.0), 0.0, (0.42, 0.32, 0.16))}
+    assert task._place_spot(named, long_box).support_z_m is None  # 2 mm too short
 
 
 def test_turned_about_z_keeps_the_approach_axis():
