@@ -80,6 +80,15 @@ REJOIN_RETRY_S = 1.0
 # within 1.5 s; at 1.0 s here one kill was noticed 1.48 s after it).
 DRIVER_SILENT_S = 0.75
 DRIVER_CHECK_S = 0.1  # the period of that check (wall clock) [s]
+# Not one joint state this long (wall) after the start: this process hears nothing of the
+# graph, and the node exits non-zero for its launcher to start it again [s]. In one suite run
+# a task node respawned after kill -9 took no joint state, no /clock and no vacuum signal for
+# 10 min while the driver published them; a new process starts with a new DDS participant.
+NEVER_HEARD_EXIT_S = 90.0
+
+
+class NeverHeard(TaskFailed):
+    """No joint state arrived within NEVER_HEARD_EXIT_S of the node's start."""
 
 
 def driver_silent(silent_s: float, since_last_check_s: float) -> bool:
@@ -503,6 +512,14 @@ class TaskNode(Node):
 
     def wait_ready(self) -> dict:
         started = time.monotonic()
+        with self._condition:
+            while self._joint is None and not self._stop.is_set():
+                if time.monotonic() - started > NEVER_HEARD_EXIT_S:
+                    raise NeverHeard(
+                        f"not one message on /joint_states in {NEVER_HEARD_EXIT_S:.0f} s "
+                        f"(wall): {self._joint_states_publishers()} publisher(s) of it "
+                        "discovered; exiting to be started again")
+                self._condition.wait(0.05)
         self._wait(lambda: self._joint is not None and self._vacuum is not None
                    and self._detect_pub.get_subscription_count() > 0
                    and self._suction.service_is_ready(), 60.0,
@@ -524,6 +541,12 @@ class TaskNode(Node):
         self._named = {k.split("/", 1)[1]: np.array([float(x) for x in v.split(",")])
                        for k, v in self._library.items() if k.startswith("configuration/")}
         return self._named
+
+    def _joint_states_publishers(self) -> int:
+        try:
+            return self.count_publishers("joint_states")
+        except Exception:  # noqa: BLE001 - only for the message; the context may be going
+            return -1
 
     def wait_until(self, time_s: float) -> None:
         self._wait(lambda: self.now_s() >= time_s, max(time_s - self.now_s(), 0.0) + 5.0,
@@ -865,6 +888,12 @@ class TaskNode(Node):
     def _run(self) -> None:
         try:
             reason = self.program.run()
+        except NeverHeard as error:
+            # Deaf to the graph: exit non-zero (node_main reads fatal_error), to be respawned.
+            self.fatal_error = error
+            self.get_logger().fatal(str(error))
+            self.context.try_shutdown()
+            return
         except (TaskFailed, CellError) as error:
             reason = f"failed: {error}"
             if self.context.ok():
