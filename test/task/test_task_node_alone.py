@@ -9,6 +9,7 @@ session's own domain.
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -25,4 +26,6 @@ def test_a_task_node_that_hears_no_joint_states_exits_non_zero_naming_why(domain
     output = result.stdout + result.stderr
     assert result.returncode != 0, output[-3000:]
     assert "not one message on /joint_states" in output, output[-3000:]
-    assert "0 publisher(s) of it discovered" in output, output[-3000:]
+    # How many publishers it discovered (0 here, unless DDS still lists one from an earlier
+    # test's driver, stopped within its lease).
+    assert re.search(r"\(wall\): \d+ publisher\(s\) of it discovered", output), output[-3000:]
