@@ -60,8 +60,9 @@ def _circles(u: np.ndarray, v: np.ndarray):
     n = u.shape[0]
     w = u * u + v * v
     su, sv, sw = u.sum(axis=0), v.sum(axis=0), w.sum(axis=0)
-    normal = np.stack([np.stack([4 * (u * u).sum(axis=0), 4 * (u * v).sum(axis=0), 2 * su], -1),
-                       np.stack([4 * (u * v).sum(axis=0), 4 * (v * v).sum(axis=0), 2 * sv], -1),
+    suu, suv, svv = (u * u).sum(axis=0), (u * v).sum(axis=0), (v * v).sum(axis=0)
+    normal = np.stack([np.stack([4 * suu, 4 * suv, 2 * su], -1),
+                       np.stack([4 * suv, 4 * svv, 2 * sv], -1),
                        np.stack([2 * su, 2 * sv, np.full_like(su, n)], -1)], axis=-2)
     rhs = np.stack([2 * (u * w).sum(axis=0), 2 * (v * w).sum(axis=0), sw], axis=-1)
     normal = normal + RIDGE * np.eye(3)  # points on one line: a poor circle, not an error
