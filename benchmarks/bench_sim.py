@@ -1,9 +1,10 @@
 """./cell bench sim: achieved real-time factor of sim_bridge_node running as fast as possible.
 
-Starts the real node (20 objects, both cameras at their default rate, depth noise on, the arm
-executing a back-and-forth move so the controller and suction loop are busy), watches it over
-DDS for --seconds of wall time, and reports sim seconds per wall second (from joint-state stamps)
-and each camera's achieved rate in sim time. Lockstep: running as fast as possible, the sim
+Starts the real node (20 objects, both cameras streaming at their described rate, the worst
+case: the cell's default streams at 1 Hz and renders what perception asks for; depth noise on,
+the arm executing a back-and-forth move so the controller and suction loop are busy), watches it
+over DDS for --seconds of wall time, and reports sim seconds per wall second (from joint-state
+stamps) and each camera's achieved rate in sim time. Lockstep: running as fast as possible, the sim
 waits for a due frame, so cameras keep their sim-time rate and the factor includes rendering.
 """
 
@@ -54,7 +55,8 @@ def main(argv=None) -> int:
     log_dir = tempfile.mkdtemp(prefix="bench_sim_")
     with NodeProcesses(domain_id, log_dir=log_dir) as processes:
         processes.start_node("sim_bridge_node", parameters={
-            "real_time_factor": 0.0, "object_count": args.objects, "seed": 1})
+            "real_time_factor": 0.0, "object_count": args.objects, "seed": 1,
+            "camera_rate_hz": 0.0})
         probe = GraphProbe(context, "bench_sim_probe")
         try:
             probe.wait_for_graph(120.0)

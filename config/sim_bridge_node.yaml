@@ -11,7 +11,9 @@ sim_bridge_node:
     clock_rate_hz: 240.0         # /clock rate, sim time [Hz] (at most physics_rate_hz)
     joint_state_rate_hz: 120.0   # /joint_states rate, sim time [Hz] (>= 100)
     cameras_enabled: true        # render and publish both RGB-D cameras
-    camera_rate_hz: 0.0          # camera rate, sim time [Hz]; 0 = each camera's rate_hz
+    camera_rate_hz: 1.0          # streamed camera rate, sim time [Hz]; 0 = each camera's
+                                 # rate_hz. Perception asks for the frames it needs on
+                                 # <camera>/capture, so the renderer streams slowly (CPU)
     depth_noise: true            # D435-class depth noise from the description
     slip_probability: 0.0        # chance a sealed hold slips during transfer [1]
     fault_camera_drop_rate: 0.0  # fault injection: share of camera frames dropped [1]

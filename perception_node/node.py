@@ -5,8 +5,10 @@ depth and camera_info (never to the simulator's ground truth), keeps the latest 
 per camera (paired by exact stamp, a few unpaired halves queued), and answers a request on
 ``perception/detect`` with the first frame stamped at or after the request: picks, object poses
 and sizes, the bin's pose, a status and an annotated image, all stamped with the image time.
-Detection runs on one worker thread; callbacks only convert and queue. A request no fresh
-frame answers within its timeout gets a failure status. Interfaces: docs/interfaces.md.
+Where the driver offers ``<camera>/capture`` (std_srvs/Trigger, as triggered 3D cameras do), each
+request asks it for a frame, and asks again while none comes. Detection runs on one worker
+thread; callbacks only convert and queue. A request no fresh frame answers within its timeout
+gets a failure status. Interfaces: docs/interfaces.md.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cell_core.description import load_cell_description
@@ -67,6 +70,7 @@ class Request:
     not_before_s: float
     received_wall_s: float
     header: Header
+    asked_wall_s: float = float("-inf")  # when a capture was last asked for it
 
 
 class PerceptionNode(Node):
@@ -90,6 +94,10 @@ class PerceptionNode(Node):
                                      lambda m, n=name: self._on_image(n, m, "depth"), IMAGE_QOS)
             self.create_subscription(CameraInfo, f"{name}/color/camera_info",
                                      lambda m, n=name: self._on_info(n, m), RELIABLE_10)
+        self._capture_clients = {
+            name: self.create_client(Trigger, f"{name}/capture")
+            for name in self.cell.cameras} if self.config.trigger_capture else {}
+        self._asks: list[tuple[float, str, object]] = []  # (wall s, camera, future) unanswered
         self.create_subscription(Header, "perception/detect", self._on_request, RELIABLE_10)
         self._picks_pub = self.create_publisher(PoseArray, "perception/picks", RELIABLE_10)
         self._objects_pub = self.create_publisher(MarkerArray, "perception/objects", RELIABLE_10)
@@ -111,6 +119,7 @@ class PerceptionNode(Node):
             return
         with self._lock:
             self._info[camera] = (k, int(msg.width), int(msg.height))
+        self._dispatch()  # a triggered camera's first frame may wait only for this
 
     def _on_image(self, camera: str, msg: Image, kind: str) -> None:
         stamp_s = time_to_seconds(msg.header.stamp)
@@ -143,10 +152,33 @@ class PerceptionNode(Node):
                                  f"or bin; one of {', '.join(self.cell.cameras)} or "
                                  f"{', '.join(self.cell.bins)}")
             return
+        request = Request(key, camera, time_to_seconds(msg.stamp), time.monotonic(), msg)
         with self._lock:
-            self._pending.append(Request(key, camera, time_to_seconds(msg.stamp),
-                                         time.monotonic(), msg))
+            self._pending.append(request)
         self._dispatch()
+        if request in self._pending:  # no frame stamped after it yet
+            self._ask_capture(request)
+
+    def _ask_capture(self, request: Request) -> None:
+        """Ask the camera for a frame, without waiting for the answer (the frame itself is
+        what the request waits for, until its timeout)."""
+        client = self._capture_clients.get(request.camera)
+        if client is None or not client.service_is_ready():
+            return  # a streaming camera: its next frame answers
+        request.asked_wall_s = time.monotonic()
+        future = client.call_async(Trigger.Request())
+        with self._lock:
+            self._asks.append((request.asked_wall_s, request.camera, future))
+        future.add_done_callback(
+            lambda done, camera=request.camera: self._on_captured(camera, done))
+
+    def _on_captured(self, camera: str, future) -> None:
+        error = future.exception()
+        response = None if error is not None else future.result()
+        if error is not None or not response.success:
+            self.get_logger().warning(
+                f"{camera}/capture refused: {error!r}" if error is not None else
+                f"{camera}/capture refused: {response.message}", throttle_duration_sec=5)
 
     def _camera_for(self, name: str) -> str | None:
         if name in self.cell.cameras:
@@ -186,8 +218,20 @@ class PerceptionNode(Node):
                     reason = (f"no frame from {request.camera} stamped after the request "
                               f"within {timeout} s (is the camera publishing?)")
                 expired.append((request, reason))
+            again = [r for r in self._pending
+                     if now - r.asked_wall_s > self.config.capture_retry_s]
+            # An ask the driver never answered (it went away) is dropped at the retry time,
+            # so no future is left pending.
+            late = [(camera, f) for t, camera, f in self._asks
+                    if not f.done() and now - t > self.config.capture_retry_s]
+            self._asks = [(t, camera, f) for t, camera, f in self._asks
+                          if not f.done() and now - t <= self.config.capture_retry_s]
+        for camera, future in late:
+            self._capture_clients[camera].remove_pending_request(future)
         for request, reason in expired:
             self._publish_status(request.key, request.header, "error", reason)
+        for request in again:  # its frame was dropped, or came before the camera_info
+            self._ask_capture(request)
 
     # --- worker ----------------------------------------------------------------------------
     def _run(self) -> None:

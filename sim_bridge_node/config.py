@@ -21,8 +21,9 @@ PARAMETERS = (
     ParameterSpec("joint_state_rate_hz", 120.0, "/joint_states rate, sim time [Hz]", 100.0,
                   1000.0),
     ParameterSpec("cameras_enabled", True, "render and publish the RGB-D cameras"),
-    ParameterSpec("camera_rate_hz", 0.0, "camera rate, sim time [Hz]; 0 = each camera's "
-                  "rate_hz from the description", 0.0, 90.0),
+    ParameterSpec("camera_rate_hz", 1.0, "streamed camera rate, sim time [Hz]; 0 = each "
+                  "camera's rate_hz from the description. Frames asked for on <camera>/capture "
+                  "come on top", 0.0, 90.0),
     ParameterSpec("depth_noise", True, "apply the described D435-class depth noise"),
     ParameterSpec("slip_probability", 0.0, "chance a sealed hold slips off during transfer [1]",
                   0.0, 1.0),

@@ -90,6 +90,13 @@ class SimBridgeNode(Node):
                     self.create_publisher(CameraInfo, f"{name}/color/camera_info", IMAGE_QOS),
                     self.create_publisher(Image, f"sim/{name}/instance_mask", IMAGE_QOS),
                 )
+                # A triggered capture, as industrial 3D cameras (and simulators' triggered
+                # cameras) offer: perception asks for the frame it needs, so the renderer is
+                # not kept busy streaming frames nobody reads.
+                self.create_service(Trigger, f"{name}/capture",
+                                    lambda request, response, n=name:
+                                    self._on_capture(n, response))
+        self._captures: set[str] = set()  # cameras asked for a frame (sim thread only)
         self.create_subscription(JointTrajectory, "arm_controller/joint_trajectory",
                                  self._on_trajectory, RELIABLE_10)
         self.create_subscription(Bool, "estop", self._on_estop, RELIABLE_10)
@@ -165,6 +172,15 @@ class SimBridgeNode(Node):
         self._commands.put(lambda: self.bridge.set_suction(on))
         response.success = True
         response.message = f"suction {'on' if on else 'off'}"
+        return response
+
+    def _on_capture(self, camera: str, response: Trigger.Response) -> Trigger.Response:
+        """Answered at once; the sim thread renders ``camera`` at its next step (or as soon as
+        the renderer is free) and publishes the frame on the camera's topics, stamped then."""
+        self._commands.put(lambda: self._captures.add(camera))
+        response.success = True
+        response.message = (f"{camera}: a frame is rendered at the next step and published on "
+                            f"{camera}/color/image_raw, stamped with its sim time")
         return response
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
@@ -276,7 +292,7 @@ class SimBridgeNode(Node):
                 self._send_frame(frame)
         for frame in self.bridge.poll_frames():
             self._publish_frame(frame)
-        due = [name for name, t in next_camera.items() if now >= t]
+        due = [name for name, t in next_camera.items() if now >= t or name in self._captures]
         if not due:
             return
         if self.bridge.renderer_busy:
@@ -286,7 +302,11 @@ class SimBridgeNode(Node):
             for frame in self.bridge.wait_frames(RENDER_TIMEOUT_S):
                 self._publish_frame(frame)
         for name in due:  # a late renderer skips frames rather than queueing them
-            next_camera[name] = max(next_camera[name] + camera_period[name], now)
+            if name in self._captures:  # a captured frame also stands for the streamed one
+                self._captures.discard(name)
+                next_camera[name] = max(next_camera[name], now + camera_period[name])
+            else:
+                next_camera[name] = max(next_camera[name] + camera_period[name], now)
         for frame in self.bridge.request_frames(due):
             self._publish_frame(frame)
 

@@ -22,8 +22,10 @@ from cell_launcher.processes import NodeProcesses
 
 BUILT_IN = {
     # real time: rates and the e-stop deadline are judged in the driver's own time, as on a
-    # real robot; no objects, so nothing can seal on the cup.
-    "sim_bridge_node": {"real_time_factor": 1.0, "object_count": 0, "cameras_enabled": True},
+    # real robot; no objects, so nothing can seal on the cup. The cameras stream at their
+    # described rate (the cell's default streams slowly and captures on request).
+    "sim_bridge_node": {"real_time_factor": 1.0, "object_count": 0, "cameras_enabled": True,
+                        "camera_rate_hz": 0.0},
     "mock_driver_node": {},
 }
 

@@ -14,7 +14,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Bool
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from cell_core.arm_controller import joint_limits_for
 from cell_core.msg_to_numpy import time_to_seconds
@@ -162,6 +162,32 @@ def test_cameras_consistent_with_camera_info(driver, cell):
             np.testing.assert_allclose(np.array(info.r).reshape(3, 3), np.eye(3))
             np.testing.assert_allclose(np.array(info.p).reshape(3, 4)[:, :3], k)
             assert not np.any(np.array(info.d)), "rectified images: D = 0"
+
+
+def test_a_capture_where_offered_gives_a_frame_stamped_after_it(driver, cell):
+    """Optional: a driver may offer <camera>/capture (std_srvs/Trigger), as triggered 3D
+    cameras do; perception then asks for each frame it needs. A call is answered at once and a
+    frame stamped no earlier than the call follows within a second."""
+    probe = driver.probe
+    services = dict(probe.node.get_service_names_and_types())
+    offered = [name for name in cell.cameras if f"/{name}/capture" in services]
+    if not offered:
+        pytest.skip(f"{driver.name} offers no <camera>/capture service (a streaming camera)")
+    for name in offered:
+        color = Recorder(probe, Image, f"{name}/color/image_raw")
+        client = probe.node.create_client(Trigger, f"{name}/capture")
+        try:
+            time.sleep(0.5)  # the recorder matched
+            for _ in range(3):
+                asked_s, asked_wall = probe.clock_s, time.monotonic()
+                response = probe.call(client, Trigger.Request(), timeout_s=5.0)
+                assert response.success, response.message
+                assert time.monotonic() - asked_wall < 1.0, "a capture must be answered at once"
+                probe.wait_for(lambda r=color, t=asked_s, w=asked_wall: any(
+                    time_to_seconds(m.header.stamp) >= t for m in r.since(w)), 1.0,
+                    f"a frame of {name} stamped after the capture")
+        finally:
+            probe.node.destroy_client(client)
 
 
 def test_clock_is_optional_and_consistent_when_published(driver):

@@ -23,7 +23,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from cell_launcher.processes import REPO_ROOT, node_environment
 
-IMAGE_RATE_HZ = 1.0
+IMAGE_RATE_HZ = 0.5  # under the cameras' streamed 1 Hz, so thinning shows
 CAMERAS = ("source_camera", "target_camera")
 REQUIRED = ("/joint_states", "/clock", "/arm_controller/joint_trajectory", "/gripper/vacuum",
             "/task/report", "/task/status", "/perception/picks", "/perception/bins",

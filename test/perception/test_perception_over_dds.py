@@ -4,8 +4,11 @@ publishes no pick."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
+from std_srvs.srv import Trigger
 from synthetic_scene import bin_boxes, object_box, render, table_box
 
 from benchmarks.scoring import pick_on_face
@@ -135,3 +138,31 @@ def test_bad_camera_input_gets_a_status_and_no_pick(perception_factory, cell, sy
         status = answered(probe, perception, good,
                           lambda: play(perception, cell, 20.0, rgb, depth))
         assert status["result"] == "ok", status
+
+
+def test_a_triggered_camera_is_asked_for_a_frame_and_asked_again_when_it_is_dropped(
+        perception_factory, cell, synthetic_frame):
+    """A camera that gives a frame only when <camera>/capture is called, and drops the first:
+    the request is answered with the frame of a later ask, and the asks are paced."""
+    rgb, depth = synthetic_frame
+    asks = []
+
+    def capture(_, response):
+        asks.append(time.monotonic())
+        if len(asks) >= 2:  # the first frame is dropped
+            play(perception, cell, 30.0 + len(asks), rgb, depth)
+        response.success, response.message = True, "captured"
+        return response
+
+    with perception_factory(perception_parameters={"request_timeout_s": 20.0,
+                                                   "capture_retry_s": 0.4}) as \
+            (probe, perception, _):
+        probe.node.create_service(Trigger, "source_camera/capture", capture)
+        wait_for_camera_subscribers(probe, perception)
+        key = perception.request(10.0)
+        status = perception.status(key, timeout_s=25.0)
+        assert status["result"] == "ok", status
+        assert len(asks) >= 2, asks
+        assert float(status["image_stamp_s"]) > 31.0, "answered before any frame was captured"
+        gaps = np.diff(asks)
+        assert np.all(gaps > 0.3), f"asked again within {gaps.min():.2f} s"

@@ -6,11 +6,18 @@ from __future__ import annotations
 
 import numpy as np
 from geometry_msgs.msg import PoseArray
+from graph_probe import QOS
+from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 from test_suction import flat_box, summary
 
 from cell_core.camera_geometry import back_project
-from cell_core.msg_to_numpy import camera_matrix_from_info, depth_image_to_metres, image_to_array
+from cell_core.msg_to_numpy import (
+    camera_matrix_from_info,
+    depth_image_to_metres,
+    image_to_array,
+    time_to_seconds,
+)
 from cell_core.poses import transform_points
 from sim_bridge_node.node import LATCHED
 
@@ -73,3 +80,33 @@ def test_same_seed_same_scene_and_reset_changes_it(sim_bridge_factory):
         k: v for k, v in second_summary.items() if k.startswith("object_")}
     np.testing.assert_array_equal(first, second)  # bit-identical: same seed, same scene
     assert after.shape != first.shape or np.max(np.abs(after - first)) > 0.01
+
+
+def test_a_capture_renders_that_camera_at_once_between_streamed_frames(sim_bridge_factory):
+    """With a stream of one frame per 20 s of sim time, each frame that comes within 3 s
+    of a call to <camera>/capture is the captured one: stamped after the call, from the camera
+    asked for only."""
+    with sim_bridge_factory(object_count=2, seed=4, camera_rate_hz=0.05,
+                            real_time_factor=1.0) as (probe, _):
+        cameras = ("source_camera", "target_camera")
+        stamps = {camera: [] for camera in cameras}
+        for camera in cameras:
+            probe.node.create_subscription(
+                Image, f"{camera}/color/image_raw",
+                lambda m, c=camera: stamps[c].append(time_to_seconds(m.header.stamp)), QOS)
+        client = probe.node.create_client(Trigger, "source_camera/capture")
+        probe.wait_for(lambda: all(stamps.values()), 30.0, "the first streamed frames")
+        probe.wait_sim_time(0.5)
+        streamed = {camera: len(s) for camera, s in stamps.items()}
+        for capture in range(3):
+            asked_s = probe.clock_s
+            response = probe.call(client, Trigger.Request(), timeout_s=10.0)
+            assert response.success, response.message
+            probe.wait_for(lambda n=streamed["source_camera"] + capture + 1:
+                           len(stamps["source_camera"]) >= n, 3.0,
+                           f"the frame of capture {capture + 1}")
+            assert stamps["source_camera"][-1] >= asked_s
+            probe.wait_sim_time(0.3)
+        assert len(stamps["source_camera"]) == streamed["source_camera"] + 3
+        assert len(stamps["target_camera"]) == streamed["target_camera"], \
+            "a camera not asked for rendered a frame"
