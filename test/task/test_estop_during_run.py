@@ -56,7 +56,11 @@ def _press_during_moves(probe, got, presses):
 def test_twenty_estops_during_a_run_lose_nothing(ros_context, domain_id, tmp_path,
                                                   robot_description_ok):
     with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
-        nodes = start_small_cell(processes, tmp_path, SEED, OBJECTS, {"time_limit_s": 400.0})
+        # Real time: the standstill deadline is the driver's, judged in its own time as on a
+        # robot. As fast as possible, a press that DDS delivered 0.1 s late on a loaded
+        # machine was 0.3 s of sim time late, and the arm still moved 0.5 s after it.
+        nodes = start_small_cell(processes, tmp_path, SEED, OBJECTS, {"time_limit_s": 400.0},
+                                 real_time_factor=1.0)
         probe = GraphProbe(ros_context, "estop_probe")
         got: dict = {}
         probe.node.create_subscription(String, "task/report", lambda m: got.update(
