@@ -80,6 +80,7 @@ PILE_CLEARANCE_M = 0.04
 PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement,
 PLACED_MIN_RISE_M = 0.01  # ... or the pile where it was let go must rise this much
 ALREADY_THERE_RAD = 1e-3  # a start this close to above_source needs no move there (a restart)
+SOURCE_VIEW_CLEAR_M = 0.15  # the tool this far outside the source bin's outline: out of view
 POSTURE_RAD = 0.003  # a move planned to end this close to a named configuration ends on it
 # (a lift along the line it came down ends within 0.0005 rad; the driver allows 0.01)
 PUT_BACK_SPEED = 0.3  # of the joint limits: lowering an object nobody measured into contact
@@ -254,6 +255,8 @@ class BinTransferProgram:
         self._target_heights = None  # HeightGrid of the target bin, from its last look
         self._placed_at = None  # (xy, radius) of the last placement
         self._target_look_due = None  # (record, spot, radius): a look not asked for yet
+        self._first_target_look = None  # the record the target's first look is asked for in
+        self._carried_waits: list = []  # waits of no pick yet (the start, a look without one)
 
     # --- small helpers -----------------------------------------------------------------------
     def _enter(self, phase: Phase, record: PickRecord | None = None) -> None:
@@ -412,20 +415,8 @@ class BinTransferProgram:
         start_s = self.start_s = io.now_s()
         first = PickRecord(0, started_s=start_s)
         self._enter(Phase.STARTING, first)
-        if io.vacuum():  # started again while the arm holds an object (a task node crash)
-            self._put_back_held(above_source, first)
-        elif not self._already_at(above_source):
-            # From where the arm stands (the driver checks it is still there when it runs).
-            self._execute_replanning(
-                None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
-                "to source", first)
-        # The target bin as it is before the first placement: a bin that is not empty, or one
-        # the first object is put into the middle of, is full early. Read before the source is
-        # asked for: perception's picks and objects are matched to an answer by the frame's
-        # stamp, and both cameras take their frames at the same instants.
-        self._placement_pending = (first, self._sense(io.now_s(), "target"))
-        self._check_placement()
-        detection_key = self._sense(io.now_s())
+        detection_key = self._begin(above_source, first)
+        self._carried_waits = first.waits
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
         attempts_by_object: dict[str, int] = {}
         index = 0
@@ -440,6 +431,10 @@ class BinTransferProgram:
                 break
             index += 1
             record = PickRecord(index, started_s=io.now_s())
+            # The waits of the start, or of a look that gave no pick, are this pick's
+            # (counted as idle once the arm has moved).
+            record.waits.extend(self._carried_waits)
+            self._carried_waits = []
             self.picks.append(record)
             self._enter(Phase.SENSE, record)
             if planned_descend is None:
@@ -447,14 +442,15 @@ class BinTransferProgram:
                     detection, still_valid = still_valid, None
                 else:
                     detection = self._wait_detection(detection_key, record)
+                self._ask_first_target_look()  # the source's look is in: now the target's
                 if detection.result == "empty":
                     empty_in_a_row += 1
                     if empty_in_a_row >= settings.empty_detections_to_stop:
-                        self.picks.pop()
+                        self._drop_record()
                         self.stop_reason = "source bin empty"
                         break
                     detection_key = self._sense(io.now_s())
-                    self.picks.pop()
+                    self._drop_record()
                     index -= 1
                     continue
                 if detection.result == "error":  # a bad frame: look again, a few times
@@ -463,13 +459,13 @@ class BinTransferProgram:
                         raise TaskFailed(f"perception failed {errors_in_a_row} times in a row: "
                                          f"{detection.reason}")
                     detection_key = self._sense(io.now_s())
-                    self.picks.pop()
+                    self._drop_record()
                     index -= 1
                     continue
                 empty_in_a_row = errors_in_a_row = 0
                 choice = self._choose(detection, attempts_by_object)
                 if choice is None:
-                    self.picks.pop()
+                    self._drop_record()
                     unpickable_in_a_row += 1
                     if unpickable_in_a_row < settings.unpickable_detections_to_stop:
                         detection_key = self._sense(io.now_s())  # another frame, another fit
@@ -961,6 +957,57 @@ class BinTransferProgram:
                 return name
         return None
 
+    def _begin(self, above_source, first: PickRecord) -> str:
+        """Onto above_source from wherever the arm stands, and the first looks: the source
+        bin's key is returned (its answer is read in the first pick)."""
+        io, settings = self.io, self.settings
+        detection_key = None
+        if io.vacuum():  # started again while the arm holds an object (a task node crash)
+            self._put_back_held(above_source, first)
+        elif not self._already_at(above_source):
+            if settings.mode == "async" and self._away_from_source():
+                # The source camera looks as the arm sets off from over the target (where the
+                # scene before ended): the look is in about when the arm is over the source.
+                detection_key = self._sense(io.now_s())
+            # From where the arm stands (the driver checks it is still there when it runs).
+            self._execute_replanning(
+                None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
+                "to source", first)
+        # The target bin as it is before the first placement: a bin that is not empty, or one
+        # the first object is put into the middle of, is full early. Never asked for together
+        # with the source: perception's picks and objects are matched to an answer by the
+        # frame's stamp, and both cameras can take their frames at the same instants.
+        self._first_target_look = first
+        if detection_key is None:  # the target's look first, read before the source is asked
+            self._ask_first_target_look()
+            started = io.now_s()
+            self._check_placement()
+            self._record_wait(first, "sensing target", started)
+            detection_key = self._sense(io.now_s())
+        return detection_key
+
+    def _drop_record(self) -> None:
+        """The pick just begun is not one (the look found nothing to pick): its waits go on to
+        the next."""
+        self._carried_waits = self.picks.pop().waits
+
+    def _away_from_source(self) -> bool:
+        """The tool is nearer the target bin than the source bin, and clear of the source
+        bin's outline: the source camera sees the bin without the arm."""
+        tool_xy = self.io.tool_pose(self.io.current_q())[:2, 3]
+        source, target = self.io.bin_pose("source"), self.io.bin_pose("target")
+        to_source = float(np.linalg.norm(tool_xy - np.asarray(source.center_xy_m)))
+        to_target = float(np.linalg.norm(tool_xy - np.asarray(target.center_xy_m)))
+        return to_target < to_source and to_source > float(np.hypot(
+            *source.inner_size_m[:2])) / 2 + SOURCE_VIEW_CLEAR_M
+
+    def _ask_first_target_look(self) -> None:
+        """The target camera's first look, once: at the start, or once the source's early
+        look is in."""
+        if self._first_target_look is not None:
+            first, self._first_target_look = self._first_target_look, None
+            self._placement_pending = (first, self._sense(self.io.now_s(), "target"))
+
     def _check_placement(self, wait: bool = True) -> None:
         """The last placement, as the target camera saw it after the arm left: verified when
         the bin's occupied pixels grew (an object came to rest in it); its height grid is where
@@ -1083,7 +1130,10 @@ class BinTransferProgram:
                      keep_free_m=None) -> None:
         """Where the object held in ``box`` goes (``_place_spot``, from the target's latest
         look if it is in), appended to ``chosen`` and written in the record."""
-        self._check_placement(wait=False)
+        # The first placement waits for the target's first look (asked for a pick earlier:
+        # it is in by now); later ones take the latest look that is in.
+        first = self._placement_pending is not None and self._placement_pending[0].index == 0
+        self._check_placement(wait=first)
         spot = self._place_spot(named, box, footprint, keep_free_m)
         chosen.append(spot)
         record.place_spot = "{} {:+.3f} {:+.3f} turn {:+.0f} deg support {}; held {}; {} let " \

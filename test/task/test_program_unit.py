@@ -884,3 +884,65 @@ def test_an_object_that_came_off_the_cup_during_the_lift_is_not_carried_to_the_t
     assert task.failed_attempts == 1 and attempts == {_key(pick): 1}
     assert io.calls == [("suction", False), ("joint", "start=planned")]  # nothing held
     assert io.executed == ["joint1:ok"]
+
+
+class StartIo(PlanarIo):
+    """The start of a run: the tool stands at ``start_xy``; looks and moves are logged in
+    order."""
+
+    def __init__(self, start_xy):
+        super().__init__({"to source": ["ok"]})
+        self.q = np.array(start_xy, dtype=float)
+        self.log: list[str] = []
+
+    def vacuum(self) -> bool:
+        return False
+
+    def current_q(self):
+        return self.q
+
+    def bin_pose(self, name):
+        from cell_core.description import BinPose
+
+        return BinPose((0.6, -0.5) if name == "source" else (0.6, 0.5), 0.0, (0.44, 0.32, 0.16))
+
+    def plan_joint(self, start, goal, options):
+        return "to source"
+
+    def execute(self, plan, contact=False):
+        self.log.append(f"move {plan.name}")
+        self.q = np.array([0.6, -0.5])
+        return super().execute(plan, contact)
+
+    def request_detection(self, not_before_s, bin_name="source"):
+        self.log.append(f"look {bin_name}")
+        return bin_name
+
+    def wait_detection(self, key, timeout_s):
+        from types import SimpleNamespace
+
+        self.log.append(f"read {key}")
+        return SimpleNamespace(result="ok", occupied_px=0, heights=None, requested_s=0.0,
+                               answered_s=0.0, reason="")
+
+
+@pytest.mark.parametrize("mode, start_xy, expected", [
+    # From over the target, async: the source is looked at as the arm sets off, and the
+    # target's first look waits until the source's is in (never two looks at once).
+    ("async", (0.6, 0.45), ["look source", "move to source"]),
+    # Near the source bin (the arm may stand in the source camera's view): move, then look.
+    ("async", (0.45, -0.3), ["move to source", "look target", "read target", "look source"]),
+    ("sequential", (0.6, 0.45), ["move to source", "look target", "read target",
+                                 "look source"]),
+])
+def test_the_first_look_at_the_source_is_asked_for_as_the_arm_sets_off_from_over_the_target(
+        mode, start_xy, expected):
+    io = StartIo(start_xy)
+    task = BinTransferProgram(io, TaskSettings(mode=mode))
+    first = type("R", (), {"waits": [], "ideal_s": 0.0, "index": 0})()
+    assert task._begin(np.array([0.6, -0.5]), first) == "source"
+    assert io.log == expected
+    task._ask_first_target_look()  # in the first pick, once the source's look is in
+    task._ask_first_target_look()  # once only
+    looks = [entry for entry in io.log if entry == "look target"]
+    assert len(looks) == 1
