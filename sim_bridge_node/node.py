@@ -295,6 +295,10 @@ class SimBridgeNode(Node):
         due = [name for name, t in next_camera.items() if now >= t or name in self._captures]
         if not due:
             return
+        # One camera per snapshot, a capture first: no two frames share a stamp (free-running
+        # cameras never take theirs at one instant), so a look is told by its frame's stamp.
+        # The others are rendered at the next steps.
+        due = sorted(due, key=lambda name: name not in self._captures)[:1]
         if self.bridge.renderer_busy:
             if self.config.real_time_factor > 0:
                 return  # real time: physics never waits for rendering; the frame is skipped

@@ -26,7 +26,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import Bool, Header, String
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -52,6 +52,8 @@ from cell_core.numpy_to_msg import (
 )
 from cell_core.parameters import ParameterSpec, accept_updates, read_parameters
 from task_node.answering_peer import GONE, RETURNED, AnsweringPeer
+from task_node.camera_view import TOOL_MARGIN_M as TOOL_VIEW_MARGIN_M
+from task_node.camera_view import BinView, arm_spheres
 from task_node.grasp import SeenObject
 from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
 from task_node.request_store import STORE_HORIZON_S, expired, stamp_s
@@ -60,6 +62,8 @@ RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 # State topics: only the latest counts. A deep queue on a busy 2-core machine made the program
 # act on joint states 0.4 s old (50 messages at 120 Hz) and time its moves from them.
 LATEST = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+PICK_BIN = "source"  # the bin whose looks are read for picks
+CAMERA_INFO = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)  # the driver's
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ARRIVAL_TOLERANCE_RAD = 0.01
@@ -231,7 +235,10 @@ class TaskNode(Node):
         self.unanswered: dict[str, int] = {}  # node -> requests sent again after a deadline
         self._latest_picks = {}
         self._latest_objects = {}
+        self._shared_stamps: set[float] = set()  # picks of two frames with one stamp came
         self._measured_bins: dict[str, BinPose] = {}  # from perception/bins
+        self._frame_stamps: dict[str, float] = {}  # camera -> newest camera_info stamp [s]
+        self._views: dict[str, tuple[BinPose, BinView]] = {}  # bin -> (pose, its view)
         self._counter = itertools.count(1)
         self._stop = threading.Event()
         group = ReentrantCallbackGroup()
@@ -248,6 +255,10 @@ class TaskNode(Node):
         sub(PoseArray, "perception/picks", self._on_picks, RELIABLE, callback_group=group)
         sub(MarkerArray, "perception/objects", self._on_objects, RELIABLE, callback_group=group)
         sub(MarkerArray, "perception/bins", self._on_bins, LATCHED, callback_group=group)
+        for name in self.cell.cameras:  # when each camera took its latest frame
+            sub(CameraInfo, f"{name}/color/camera_info",
+                lambda msg, camera=name: self._on_camera_info(camera, msg), CAMERA_INFO,
+                callback_group=group)
         self._trajectory_pub = self.create_publisher(JointTrajectory,
                                                      "arm_controller/joint_trajectory", RELIABLE)
         self._joint_request_pub = self.create_publisher(JointTrajectory, "planner/joint_request",
@@ -368,7 +379,18 @@ class TaskNode(Node):
 
     def _on_picks(self, msg):
         stamp = round(time_to_seconds(msg.header.stamp), 6)
-        self._notify(lambda: self._latest_picks.update({stamp: msg}))
+
+        def keep():
+            earlier = self._latest_picks.get(stamp)
+            if earlier is not None and list(earlier.poses) != list(msg.poses):
+                self._shared_stamps.add(stamp)  # two frames of one instant (synced cameras)
+            self._latest_picks[stamp] = msg
+        self._notify(keep)
+
+    def _on_camera_info(self, camera: str, msg) -> None:
+        stamp = time_to_seconds(msg.header.stamp)
+        self._notify(lambda: self._frame_stamps.update(
+            {camera: max(stamp, self._frame_stamps.get(camera, float("-inf")))}))
 
     def _on_objects(self, msg):
         stamp = round(time_to_seconds(msg.markers[0].header.stamp), 6) if msg.markers else None
@@ -509,6 +531,40 @@ class TaskNode(Node):
         """The bin as perception last measured it (pose and inner size); None before."""
         with self._condition:
             return self._measured_bins.get(name)
+
+    def _view(self, bin_name: str) -> BinView:
+        """The camera looking at ``bin_name``, and that bin where it was last measured."""
+        pose = self.bin_pose(bin_name)
+        cached = self._views.get(bin_name)
+        if cached is None or cached[0] != pose:
+            camera = next(c for c in self.cell.cameras.values() if c.looks_at_bin == bin_name)
+            floor_z_m = self.cell.bins[bin_name].floor_thickness_m
+            cached = (pose, BinView.of(camera, bin_name, pose, floor_z_m,
+                                       floor_z_m + pose.inner_size_m[2]))
+            self._views[bin_name] = cached
+        return cached[1]
+
+    def in_view(self, q, bin_name: str, held_box_m=None) -> bool:
+        """The arm at ``q`` (and the box it holds, in tool axes) seen over ``bin_name`` by
+        the camera looking at it."""
+        view = self._view(bin_name)
+        effector = self.arm.end_effector
+        if view.spheres_in_view(*arm_spheres(
+                self.kinematics.chain_points_world(q), effector.flange_to_tool_m,
+                effector.extrusion_radius_m + TOOL_VIEW_MARGIN_M)):
+            return True
+        return held_box_m is not None and view.held_in_view(self.tool_pose(q), held_box_m)
+
+    def wait_frame(self, bin_name: str, after_s: float, timeout_s: float) -> bool:
+        """Until the camera looking at ``bin_name`` has taken a frame stamped at or after
+        ``after_s`` (its camera_info says so); False when ``timeout_s`` passed first."""
+        camera = next(c.name for c in self.cell.cameras.values() if c.looks_at_bin == bin_name)
+        try:
+            self._wait(lambda: self._frame_stamps.get(camera, float("-inf")) >= after_s - 1e-6,
+                       timeout_s, f"a frame of {camera}")
+        except TaskFailed:
+            return False
+        return True
 
     def wait_ready(self) -> dict:
         started = time.monotonic()
@@ -839,19 +895,32 @@ class TaskNode(Node):
             return Detection("error", f"stale frame ({stamp:.6f} s < request {key} s)", [], [],
                              image_stamp_s=stamp, **times)
         times["image_stamp_s"] = stamp
-        try:
-            self._wait(lambda: stamp in self._latest_picks and (
-                stamp in self._latest_objects or status["objects"] == "0"), 5.0,
-                "the detection's picks and objects")
-        except TaskFailed as error:
-            return Detection("error", str(error), [], [], **times)
+        # Picks are read from the bin picked from; a look at another bin (the target's,
+        # checking a placement) needs its status alone, and leaves its picks to be dropped.
+        if header is not None and header.frame_id not in ("", PICK_BIN):
+            picks_msg = objects_msg = None
+        else:
+            try:
+                self._wait(lambda: stamp in self._latest_picks and (
+                    stamp in self._latest_objects or status["objects"] == "0"), 5.0,
+                    "the detection's picks and objects")
+            except TaskFailed as error:
+                return Detection("error", str(error), [], [], **times)
+            with self._condition:
+                picks_msg = self._latest_picks.pop(stamp)
+                objects_msg = self._latest_objects.pop(stamp, None)
+                shared = stamp in self._shared_stamps
+            if shared:  # two cameras' frames of one instant: whose picks these are is unknown
+                return Detection("error", f"another camera's frame has the same stamp "
+                                 f"({stamp:.6f} s): its picks cannot be told apart", [], [],
+                                 **times)
         with self._condition:
-            picks_msg = self._latest_picks.pop(stamp)
-            objects_msg = self._latest_objects.pop(stamp, None)
             for store in (self._latest_picks, self._latest_objects):  # unclaimed, long ago
                 for old in [s for s in store if s < stamp - STORE_HORIZON_S]:
                     del store[old]
-        picks = [pose_msg_to_matrix(p) for p in picks_msg.poses]
+            self._shared_stamps = {s for s in self._shared_stamps
+                                   if s >= stamp - STORE_HORIZON_S}
+        picks = [pose_msg_to_matrix(p) for p in picks_msg.poses] if picks_msg else []
         objects = []
         for marker in getattr(objects_msg, "markers", []):
             if marker.ns == "picks":

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cell_core.errors import CellError
+from task_node.camera_view import clear_from_s
 from task_node.grasp import (
     along_tool_z,
     carry_speed,
@@ -80,7 +81,9 @@ PILE_CLEARANCE_M = 0.04
 PLACED_MIN_PX = 15  # the target bin's occupied pixels must grow this much for a placement,
 PLACED_MIN_RISE_M = 0.01  # ... or the pile where it was let go must rise this much
 ALREADY_THERE_RAD = 1e-3  # a start this close to above_source needs no move there (a restart)
-SOURCE_VIEW_CLEAR_M = 0.15  # the tool this far outside the source bin's outline: out of view
+FRAME_WAIT_S = 1.0  # longest wait at the start for the source camera's frame [s]
+VIEW_SAMPLES = 40  # points of a transfer checked for the source camera's view
+VIEW_MARGIN_S = 0.05  # after the last sample in view: the arm lags its trajectory a little [s]
 POSTURE_RAD = 0.003  # a move planned to end this close to a named configuration ends on it
 # (a lift along the line it came down ends within 0.0005 rad; the driver allows 0.01)
 PUT_BACK_SPEED = 0.3  # of the joint limits: lowering an object nobody measured into contact
@@ -144,9 +147,6 @@ class TaskSettings:
     wall_tilt_level_deg: float = 3.0
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
-    # Of the transfer, before the source view is clear: earlier, the held object still in the
-    # source camera's view was seen as one more object in the bin, and picked (no seal).
-    sense_after_fraction: float = 0.9
     max_attempts_per_object: int = 3
     empty_detections_to_stop: int = 2
     unpickable_detections_to_stop: int = 3  # looks in a row with objects but no pick
@@ -663,7 +663,9 @@ class BinTransferProgram:
             if transfer.failed:
                 raise TaskFailed(f"no transfer motion: {transfer.reason}")
             self._enter(Phase.TRANSFER, record)
-            sense_at = io.now_s() + settings.sense_after_fraction * transfer.duration_s
+            # Once the arm and what it holds are out of the source camera's view of the bin
+            # (a held object still over it was seen as one more object there, and picked)
+            sense_at = io.now_s() + self._source_clear_after_s(transfer, box)
             if settings.mode == "async":
                 self._execute_and_sense(transfer, "transfer", record, sense_at)
                 detection_key = self._pending_detection
@@ -962,22 +964,30 @@ class BinTransferProgram:
         bin's key is returned (its answer is read in the first pick)."""
         io, settings = self.io, self.settings
         detection_key = None
+        self._first_target_look = first
         if io.vacuum():  # started again while the arm holds an object (a task node crash)
             self._put_back_held(above_source, first)
         elif not self._already_at(above_source):
-            if settings.mode == "async" and self._away_from_source():
-                # The source camera looks as the arm sets off from over the target (where the
-                # scene before ended): the look is in about when the arm is over the source.
+            q = io.current_q()
+            if settings.mode == "async" and not io.in_view(q, "source"):
+                # Both cameras look before the arm sets off, where it stands in neither view
+                # (at the simulator's home, between the bins): the source's look is in about
+                # when the arm is over the source bin, the target's before the first placement.
                 detection_key = self._sense(io.now_s())
+                if not io.in_view(q, "target"):
+                    self._ask_first_target_look()
+                # The arm moves into the source camera's view: only once its frame is taken.
+                started = io.now_s()
+                if not io.wait_frame("source", float(detection_key), FRAME_WAIT_S):
+                    first.add_note(f"no source frame within {FRAME_WAIT_S} s of the first look; "
+                                   "the arm set off regardless")
+                self._record_wait(first, "camera frame", started)
             # From where the arm stands (the driver checks it is still there when it runs).
             self._execute_replanning(
                 None, lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
                 "to source", first)
         # The target bin as it is before the first placement: a bin that is not empty, or one
-        # the first object is put into the middle of, is full early. Never asked for together
-        # with the source: perception's picks and objects are matched to an answer by the
-        # frame's stamp, and both cameras can take their frames at the same instants.
-        self._first_target_look = first
+        # the first object is put into the middle of, is full early.
         if detection_key is None:  # the target's look first, read before the source is asked
             self._ask_first_target_look()
             started = io.now_s()
@@ -991,15 +1001,18 @@ class BinTransferProgram:
         the next."""
         self._carried_waits = self.picks.pop().waits
 
-    def _away_from_source(self) -> bool:
-        """The tool is nearer the target bin than the source bin, and clear of the source
-        bin's outline: the source camera sees the bin without the arm."""
-        tool_xy = self.io.tool_pose(self.io.current_q())[:2, 3]
-        source, target = self.io.bin_pose("source"), self.io.bin_pose("target")
-        to_source = float(np.linalg.norm(tool_xy - np.asarray(source.center_xy_m)))
-        to_target = float(np.linalg.norm(tool_xy - np.asarray(target.center_xy_m)))
-        return to_target < to_source and to_source > float(np.hypot(
-            *source.inner_size_m[:2])) / 2 + SOURCE_VIEW_CLEAR_M
+    def _source_clear_after_s(self, plan, held_box_m) -> float:
+        """How long into ``plan`` the arm and the box it holds leave the source camera's view
+        of the bin for the rest of it (its end, where they never do)."""
+        points = plan.msg.points if getattr(plan, "msg", None) is not None else []
+        step = max(1, len(points) // VIEW_SAMPLES)
+        samples = list(points[::step]) + ([points[-1]] if points else [])
+        times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in samples]
+        seen = [self.io.in_view(np.array(p.positions, dtype=float), "source", held_box_m)
+                for p in samples]
+        clear_s = clear_from_s(times, seen)
+        return plan.duration_s if clear_s is None else min(plan.duration_s,
+                                                           clear_s + VIEW_MARGIN_S)
 
     def _ask_first_target_look(self) -> None:
         """The target camera's first look, once: at the start, or once the source's early
@@ -1046,7 +1059,7 @@ class BinTransferProgram:
 
     # --- overlap ----------------------------------------------------------------------------
     def _execute_and_sense(self, plan, label, record, sense_at_s: float) -> None:
-        """Run ``plan``; once the arm is ``sense_after_fraction`` through it, ask the cameras."""
+        """Run ``plan``; at ``sense_at_s``, ask the source camera for a look."""
         started = self.io.now_s()
         self.io.start(plan)
         self.io.wait_until(sense_at_s)

@@ -9,6 +9,7 @@ from task_node.grasp import along_tool_z, toward_vertical, turned_about_z
 from task_node.program import (
     BinTransferProgram,
     ExecutionFailed,
+    PickRecord,
     TaskFailed,
     TaskSettings,
     retry_turns_deg,
@@ -887,13 +888,14 @@ def test_an_object_that_came_off_the_cup_during_the_lift_is_not_carried_to_the_t
 
 
 class StartIo(PlanarIo):
-    """The start of a run: the tool stands at ``start_xy``; looks and moves are logged in
-    order."""
+    """The start of a run: the tool stands at ``start_xy``; a camera sees the arm within 0.3 m
+    of its bin's centre. Looks, frames and moves are logged in order."""
 
-    def __init__(self, start_xy):
+    def __init__(self, start_xy, frame_taken=True):
         super().__init__({"to source": ["ok"]})
         self.q = np.array(start_xy, dtype=float)
         self.log: list[str] = []
+        self.frame_taken = frame_taken
 
     def vacuum(self) -> bool:
         return False
@@ -906,6 +908,13 @@ class StartIo(PlanarIo):
 
         return BinPose((0.6, -0.5) if name == "source" else (0.6, 0.5), 0.0, (0.44, 0.32, 0.16))
 
+    def in_view(self, q, bin_name, held_box_m=None):
+        return float(np.linalg.norm(q[:2] - self.bin_pose(bin_name).center_xy_m)) < 0.3
+
+    def wait_frame(self, bin_name, after_s, timeout_s):
+        self.log.append(f"frame {bin_name}")
+        return self.frame_taken
+
     def plan_joint(self, start, goal, options):
         return "to source"
 
@@ -916,7 +925,7 @@ class StartIo(PlanarIo):
 
     def request_detection(self, not_before_s, bin_name="source"):
         self.log.append(f"look {bin_name}")
-        return bin_name
+        return "1.5" if bin_name == "source" else "1.6"
 
     def wait_detection(self, key, timeout_s):
         from types import SimpleNamespace
@@ -927,22 +936,32 @@ class StartIo(PlanarIo):
 
 
 @pytest.mark.parametrize("mode, start_xy, expected", [
-    # From over the target, async: the source is looked at as the arm sets off, and the
-    # target's first look waits until the source's is in (never two looks at once).
-    ("async", (0.6, 0.45), ["look source", "move to source"]),
-    # Near the source bin (the arm may stand in the source camera's view): move, then look.
-    ("async", (0.45, -0.3), ["move to source", "look target", "read target", "look source"]),
-    ("sequential", (0.6, 0.45), ["move to source", "look target", "read target",
-                                 "look source"]),
+    # Between the bins (the simulator's home), async: both cameras look before the arm sets
+    # off, and it moves into the source camera's view once that camera's frame is taken.
+    ("async", (0.5, 0.0), ["look source", "look target", "frame source", "move to source"]),
+    # From over the target: the source looks at once, the target once the source's is in.
+    ("async", (0.6, 0.45), ["look source", "frame source", "move to source"]),
+    # In the source camera's view: move, then look (the target first, then the source).
+    ("async", (0.6, -0.4), ["move to source", "look target", "read 1.6", "look source"]),
+    ("sequential", (0.5, 0.0), ["move to source", "look target", "read 1.6", "look source"]),
 ])
-def test_the_first_look_at_the_source_is_asked_for_as_the_arm_sets_off_from_over_the_target(
+def test_the_first_looks_are_asked_for_before_the_arm_moves_into_the_cameras_views(
         mode, start_xy, expected):
     io = StartIo(start_xy)
     task = BinTransferProgram(io, TaskSettings(mode=mode))
-    first = type("R", (), {"waits": [], "ideal_s": 0.0, "index": 0})()
-    assert task._begin(np.array([0.6, -0.5]), first) == "source"
+    first = PickRecord(0)
+    assert task._begin(np.array([0.6, -0.5]), first) == "1.5"
     assert io.log == expected
     task._ask_first_target_look()  # in the first pick, once the source's look is in
     task._ask_first_target_look()  # once only
     looks = [entry for entry in io.log if entry == "look target"]
     assert len(looks) == 1
+    assert first.note == ""
+
+
+def test_an_arm_whose_first_frame_never_comes_sets_off_and_says_so():
+    io = StartIo((0.5, 0.0), frame_taken=False)
+    first = PickRecord(0)
+    BinTransferProgram(io, TaskSettings(mode="async"))._begin(np.array([0.6, -0.5]), first)
+    assert io.log[-1] == "move to source"
+    assert "no source frame" in first.note
