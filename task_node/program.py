@@ -686,13 +686,14 @@ class BinTransferProgram:
                 place = self._wait_plan(_asked(place_key), record, "place")
                 if not place.failed:
                     break
+            # async: the raise planned while the object is lowered (sequential: once let go),
+            # asked for before the next approach: the planner answers in order, and the raise,
+            # queued behind an approach, kept the arm waiting over the slot (0.27 s a pick)
+            raise_key = io.plan_cartesian(
+                place.final_q, [io.tool_pose(named[slot])], "start=planned") \
+                if settings.mode == "async" and not place.failed else None
             ahead = self._look_ahead_async(ahead, *look)
-            raise_key = None
             if not place.failed:  # lowered: a short drop stays in the bin
-                # async: planned while the object is lowered; sequential: once let go
-                raise_key = io.plan_cartesian(
-                    place.final_q, [io.tool_pose(named[slot])], "start=planned") \
-                    if settings.mode == "async" else None
                 self._enter(Phase.PLACE, record)
                 # Into contact: the pile in the target bin may stand higher than the rim (the
                 # planner does not know it); where it stops the object, the object is placed,

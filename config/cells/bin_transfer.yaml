@@ -30,8 +30,10 @@ arms:
     velocity_limits_deg_s: [85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0]
     # KUKA publishes no acceleration limits; every throughput figure is quoted at these [rad/s^2].
     acceleration_limits_rad_s2: [10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0]
-    # Configuration the simulator starts in [rad]: tool above the table, pointing down.
-    home_positions_rad: [0.0, 0.35, 0.0, -1.45, 0.0, 1.34, 0.0]
+    # Configuration the simulator starts in [rad]: the tool pointing down 0.58 m over the table
+    # between the bins, out of both cameras' views of them wherever the scene puts the bins
+    # (task_node/camera_view.py), so both look before the arm first moves.
+    home_positions_rad: [0.0, 0.1, 0.0, -1.2, 0.0, 1.84, 0.0]
     end_effector: suction_cup
     # Where the tool is mounted: the iiwa 14 media flange is 45 mm along link 7's z axis.
     tool_mount:

@@ -26,7 +26,7 @@ from task_node.camera_view import (
 @pytest.fixture(scope="module")
 def rig():
     cell = load_cell_description()
-    scene = sample_scene(cell, 3, 0, randomize_bins=True)  # home clear of the source view
+    scene = sample_scene(cell, 3, 0, randomize_bins=True)
     renderer = Renderer(cell, scene)
     views = {}
     for camera in cell.cameras.values():
@@ -173,3 +173,27 @@ def test_a_bin_behind_the_camera_has_no_view():
         camera.extrinsics, rotation_rpy_rad=(0.0, 0.0, 0.0)))
     with pytest.raises(ValueError, match="behind"):
         BinView.of(upward, "source", cell.bins["source"].nominal, 0.01, 0.17)
+
+
+def test_the_arm_at_home_is_out_of_both_views_wherever_the_scene_puts_the_bins():
+    """The cell description's home: both cameras can look before the arm first moves."""
+    cell = load_cell_description()
+    kinematics = ArmKinematics(cell.arm)
+    spheres = _arm(cell, kinematics, np.array(cell.arm.home_positions_rad))
+    for camera in cell.cameras.values():
+        description = cell.bins[camera.looks_at_bin]
+        nominal = description.nominal
+        dx, dy = description.randomize_center_xy_m
+        dw, dl, _ = description.randomize_inner_size_m
+        for sx in (-1, 0, 1):
+            for sy in (-1, 0, 1):
+                for syaw in (-1, 0, 1):
+                    pose = BinPose((nominal.center_xy_m[0] + sx * dx,
+                                    nominal.center_xy_m[1] + sy * dy),
+                                   nominal.yaw_rad + syaw * description.randomize_yaw_rad,
+                                   (nominal.inner_size_m[0] + dw, nominal.inner_size_m[1] + dl,
+                                    nominal.inner_size_m[2]))
+                    floor = description.floor_thickness_m
+                    view = BinView.of(camera, camera.looks_at_bin, pose, floor,
+                                      floor + pose.inner_size_m[2])
+                    assert not view.spheres_in_view(*spheres), (camera.name, pose)
