@@ -202,6 +202,7 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
     result["stale_detections"] = sum(
         1 for requested_s, image_s, _ in report.get("detections", [])
         if image_s is not None and image_s < requested_s - 1e-6)
+    result["detections"] = report.get("detections", [])  # (requested, frame, result): --out
     return result
 
 
@@ -335,7 +336,8 @@ def main(argv=None) -> int:
         "parameters": overrides,
         "per_mode": {mode: aggregate(runs, mode) for mode in modes},
         "runs": [
-            {k: v for k, v in r.items() if k not in ("picks", "motion", "sensing", "planning")}
+            {k: v for k, v in r.items()
+             if k not in ("picks", "motion", "sensing", "planning", "detections")}
             for r in runs
         ],
     }

@@ -235,7 +235,7 @@ class TaskNode(Node):
         self.unanswered: dict[str, int] = {}  # node -> requests sent again after a deadline
         self._latest_picks = {}
         self._latest_objects = {}
-        self._shared_stamps: set[float] = set()  # picks of two frames with one stamp came
+        self._bins_by_stamp: dict[float, set[str]] = {}  # image stamp -> bins answered with it
         self._measured_bins: dict[str, BinPose] = {}  # from perception/bins
         self._frame_stamps: dict[str, float] = {}  # camera -> newest camera_info stamp [s]
         self._views: dict[str, tuple[BinPose, BinView]] = {}  # bin -> (pose, its view)
@@ -379,13 +379,7 @@ class TaskNode(Node):
 
     def _on_picks(self, msg):
         stamp = round(time_to_seconds(msg.header.stamp), 6)
-
-        def keep():
-            earlier = self._latest_picks.get(stamp)
-            if earlier is not None and list(earlier.poses) != list(msg.poses):
-                self._shared_stamps.add(stamp)  # two frames of one instant (synced cameras)
-            self._latest_picks[stamp] = msg
-        self._notify(keep)
+        self._notify(lambda: self._latest_picks.update({stamp: msg}))
 
     def _on_camera_info(self, camera: str, msg) -> None:
         stamp = time_to_seconds(msg.header.stamp)
@@ -404,7 +398,17 @@ class TaskNode(Node):
     def _on_detection_status(self, msg):
         values = {v.key: v.value for v in msg.values}
         values["answered_s"] = self.now_s()
-        self._notify(lambda: self._detections.update({msg.hardware_id: values}))
+
+        def keep():
+            self._detections[msg.hardware_id] = values
+            request = self._detect_requests.get(msg.hardware_id)
+            if request is not None and values.get("image_stamp_s"):
+                # Which bins' looks were answered with a frame of this stamp: two bins, two
+                # cameras' frames of one instant (cameras triggered together)
+                stamp = round(float(values["image_stamp_s"]), 6)
+                self._bins_by_stamp.setdefault(stamp, set()).add(
+                    request[0].frame_id or PICK_BIN)
+        self._notify(keep)
 
     # --- CellIo: time, state ----------------------------------------------------------------
     def _wait(self, predicate, timeout_s: float, what: str):
@@ -909,17 +913,19 @@ class TaskNode(Node):
             with self._condition:
                 picks_msg = self._latest_picks.pop(stamp)
                 objects_msg = self._latest_objects.pop(stamp, None)
-                shared = stamp in self._shared_stamps
+                shared = len(self._bins_by_stamp.get(stamp, ())) > 1
             if shared:  # two cameras' frames of one instant: whose picks these are is unknown
-                return Detection("error", f"another camera's frame has the same stamp "
-                                 f"({stamp:.6f} s): its picks cannot be told apart", [], [],
-                                 **times)
+                reason = (f"looks at {' and '.join(sorted(self._bins_by_stamp[stamp]))} were "
+                          f"answered with frames of one stamp ({stamp:.6f} s): whose picks "
+                          "these are cannot be told")
+                self.get_logger().warning(f"detection {key}: {reason}; looking again")
+                return Detection("error", reason, [], [], **times)
         with self._condition:
             for store in (self._latest_picks, self._latest_objects):  # unclaimed, long ago
                 for old in [s for s in store if s < stamp - STORE_HORIZON_S]:
                     del store[old]
-            self._shared_stamps = {s for s in self._shared_stamps
-                                   if s >= stamp - STORE_HORIZON_S}
+            for old in [s for s in self._bins_by_stamp if s < stamp - STORE_HORIZON_S]:
+                del self._bins_by_stamp[old]
         picks = [pose_msg_to_matrix(p) for p in picks_msg.poses] if picks_msg else []
         objects = []
         for marker in getattr(objects_msg, "markers", []):
