@@ -14,8 +14,20 @@ from motion import move_msg
 from std_msgs.msg import Bool
 
 from cell_core.numpy_to_msg import joint_trajectory_msg, seconds_to_time
+from cell_core.robot_model import joint_position_limits
 
 LEAD_S = 1.5  # a stamped start this far ahead of the driver's clock: well after delivery
+ROOM_RAD = 0.05  # a goal this far inside a joint's limits at least
+
+
+def _away(arm, q0, offsets_rad) -> np.ndarray:
+    """``q0`` moved by ``offsets_rad``, each joint the way it has room to go (wherever the
+    driver's start pose and the tests before left the arm)."""
+    limits = np.array(joint_position_limits(arm))
+    offsets = np.broadcast_to(np.asarray(offsets_rad, dtype=float), q0.shape)
+    ahead = q0 + offsets
+    fits = (ahead >= limits[:, 0] + ROOM_RAD) & (ahead <= limits[:, 1] - ROOM_RAD)
+    return np.where(fits, ahead, q0 - offsets)
 
 
 @pytest.fixture
@@ -26,7 +38,7 @@ def sim(driver):
 def test_valid_trajectory_executes_on_time_and_on_target(sim):
     probe, _, arm = sim
     q0 = current(probe)[1]
-    goal = q0 + np.array([0.6, -0.3, 0.4, 0.5, -0.5, 0.4, 0.8])
+    goal = _away(arm, q0, [0.6, -0.3, 0.4, 0.5, -0.5, 0.4, 0.8])
     commanded, measured, final = execute(probe, arm, goal, fraction=0.8, lead_s=LEAD_S)
     assert np.max(np.abs(final - goal)) < 0.01
     assert abs(measured - commanded) <= 0.05 * commanded + 0.05, (measured, commanded)
@@ -35,7 +47,7 @@ def test_valid_trajectory_executes_on_time_and_on_target(sim):
 def _base(probe, arm):
     wait_until_still(probe)
     q0 = current(probe)[1]
-    msg, _ = move_msg(arm, q0, q0 + 0.2, fraction=0.5)
+    msg, _ = move_msg(arm, q0, _away(arm, q0, 0.2), fraction=0.5)
     return msg, q0
 
 
@@ -187,7 +199,7 @@ def test_estop_stops_within_half_a_second_and_never_resumes(sim):
     probe, _, arm = sim
     wait_until_still(probe)
     q0 = current(probe)[1]
-    goal = q0 + np.array([1.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    goal = _away(arm, q0, [1.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     msg, duration_s = move_msg(arm, q0, goal, fraction=0.9)
     probe.trajectory_pub.publish(msg)
     probe.wait_for(lambda: np.max(np.abs(current(probe)[2])) > 0.8 * arm.velocity_limits_rad_s[0]
@@ -205,7 +217,7 @@ def test_estop_stops_within_half_a_second_and_never_resumes(sim):
     stopped_q = current(probe)[1]
     assert np.max(np.abs(stopped_q - goal)) > 0.1  # it really stopped short
 
-    retry, _ = move_msg(arm, stopped_q, stopped_q + 0.1, fraction=0.5)
+    retry, _ = move_msg(arm, stopped_q, _away(arm, stopped_q, 0.1), fraction=0.5)
     assert_rejected_and_still(probe, retry, "estop_active")
 
     release_time = probe.clock_s
