@@ -536,12 +536,19 @@ class TaskNode(Node):
         with self._condition:
             return self._measured_bins.get(name)
 
+    def _camera_at(self, bin_name: str):
+        for camera in self.cell.cameras.values():
+            if camera.looks_at_bin == bin_name:
+                return camera
+        raise TaskFailed(f"no camera of the cell description looks at the {bin_name} bin "
+                         f"(cameras: {', '.join(self.cell.cameras) or 'none'})")
+
     def _view(self, bin_name: str) -> BinView:
         """The camera looking at ``bin_name``, and that bin where it was last measured."""
         pose = self.bin_pose(bin_name)
         cached = self._views.get(bin_name)
         if cached is None or cached[0] != pose:
-            camera = next(c for c in self.cell.cameras.values() if c.looks_at_bin == bin_name)
+            camera = self._camera_at(bin_name)
             floor_z_m = self.cell.bins[bin_name].floor_thickness_m
             cached = (pose, BinView.of(camera, bin_name, pose, floor_z_m,
                                        floor_z_m + pose.inner_size_m[2]))
@@ -562,7 +569,7 @@ class TaskNode(Node):
     def wait_frame(self, bin_name: str, after_s: float, timeout_s: float) -> bool:
         """Until the camera looking at ``bin_name`` has taken a frame stamped at or after
         ``after_s`` (its camera_info says so); False when ``timeout_s`` passed first."""
-        camera = next(c.name for c in self.cell.cameras.values() if c.looks_at_bin == bin_name)
+        camera = self._camera_at(bin_name).name
         try:
             self._wait(lambda: self._frame_stamps.get(camera, float("-inf")) >= after_s - 1e-6,
                        timeout_s, f"a frame of {camera}")
@@ -913,9 +920,9 @@ class TaskNode(Node):
             with self._condition:
                 picks_msg = self._latest_picks.pop(stamp)
                 objects_msg = self._latest_objects.pop(stamp, None)
-                shared = len(self._bins_by_stamp.get(stamp, ())) > 1
-            if shared:  # two cameras' frames of one instant: whose picks these are is unknown
-                reason = (f"looks at {' and '.join(sorted(self._bins_by_stamp[stamp]))} were "
+                bins = sorted(self._bins_by_stamp.get(stamp, ()))
+            if len(bins) > 1:  # two cameras' frames of one instant: whose picks these are?
+                reason = (f"looks at {' and '.join(bins)} were "
                           f"answered with frames of one stamp ({stamp:.6f} s): whose picks "
                           "these are cannot be told")
                 self.get_logger().warning(f"detection {key}: {reason}; looking again")
