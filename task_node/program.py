@@ -665,8 +665,8 @@ class BinTransferProgram:
             self._enter(Phase.TRANSFER, record)
             # Once the arm and what it holds are out of the source camera's view of the bin
             # (a held object still over it was seen as one more object there, and picked)
-            sense_at = io.now_s() + self._source_clear_after_s(transfer, box)
             if settings.mode == "async":
+                sense_at = io.now_s() + self._source_clear_after_s(transfer, box)
                 self._execute_and_sense(transfer, "transfer", record, sense_at)
                 detection_key = self._pending_detection
             else:
