@@ -200,9 +200,10 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
     # than their request (the task node refuses those; there should be none to refuse).
     result["dropped"] = sum(1 for p in report.get("picks", []) if p.get("result") == "dropped")
     result["stale_detections"] = sum(
-        1 for requested_s, image_s, _ in report.get("detections", [])
+        1 for requested_s, image_s, *_ in report.get("detections", [])
         if image_s is not None and image_s < requested_s - 1e-6)
-    result["detections"] = report.get("detections", [])  # (requested, frame, result): --out
+    # (requested, frame, result, answered, frame wait, queue, latency): in --out's runs.json
+    result["detections"] = report.get("detections", [])
     return result
 
 

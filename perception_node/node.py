@@ -71,6 +71,7 @@ class Request:
     received_wall_s: float
     header: Header
     asked_wall_s: float = float("-inf")  # when a capture was last asked for it
+    paired_wall_s: float = float("nan")  # when its frame was found (then it queues)
 
 
 class PerceptionNode(Node):
@@ -198,6 +199,7 @@ class PerceptionNode(Node):
                     continue  # wait for camera_info (until the request's timeout)
                 if frame is not None and frame.stamp_s >= request.not_before_s:
                     self._pending.remove(request)
+                    request.paired_wall_s = time.monotonic()
                     ready.append((request, frame, self._info.get(request.camera)))
         for item in ready:
             self._work.put(item)
@@ -245,6 +247,7 @@ class PerceptionNode(Node):
     def _serve(self, request: Request, frame: Frame, info) -> None:
         k, width, height = info
         started = time.perf_counter()
+        began_wall_s = time.monotonic()
         try:
             detection = detect_bin_contents(self.cell, request.camera, frame.rgb, frame.depth_m,
                                             k, (width, height),
@@ -265,10 +268,14 @@ class PerceptionNode(Node):
                                  frame.stamp_s)
             return
         latency_ms = 1000 * (time.perf_counter() - started)
-        self._publish_detection(request, frame, detection, k, latency_ms)
+        # Where the time before it went: waiting for a frame newer than the request, then
+        # behind other requests in the worker's queue (wall clock).
+        waits_ms = {"frame_wait_ms": 1000 * (request.paired_wall_s - request.received_wall_s),
+                    "queue_ms": 1000 * (began_wall_s - request.paired_wall_s)}
+        self._publish_detection(request, frame, detection, k, latency_ms, waits_ms)
 
     def _publish_detection(self, request: Request, frame: Frame, detection: Detection, k,
-                           latency_ms: float) -> None:
+                           latency_ms: float, waits_ms: dict[str, float]) -> None:
         camera = self.cell.cameras[request.camera]
         stamp = seconds_to_time(frame.stamp_s)
         world = self.cell.world_frame
@@ -306,7 +313,9 @@ class PerceptionNode(Node):
                    "nothing_pickable": "objects in the bin, none pickable: "
                    + "; ".join(detection.rejected[:5])}[result]
         self._publish_status(request.key, request.header, result, message, frame.stamp_s, {
-            "latency_ms": f"{latency_ms:.1f}", "faces": detection.faces,
+            "latency_ms": f"{latency_ms:.1f}",
+            **{name: f"{value:.1f}" for name, value in waits_ms.items()},
+            "faces": detection.faces,
             "objects": len(detection.objects), "picks": len(detection.picks),
             "occupied_px": detection.occupied_px, "invalid_px": detection.invalid_px,
             "rejected": " | ".join(detection.rejected),

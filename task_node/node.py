@@ -171,6 +171,11 @@ class Detection:
     occupied_px: int = 0  # bin pixels clearly above its floor
     image_stamp_s: float | None = None  # sim time of the frame it was computed from
     heights: HeightGrid | None = None  # how high the bin's contents stand
+    # Perception's own account [ms, wall]: waiting for a frame newer than the request, in
+    # its queue, and computing (None where its status does not say)
+    frame_wait_ms: float | None = None
+    queue_ms: float | None = None
+    latency_ms: float | None = None
 
 
 def _sure_inside(bin_description) -> tuple[str, float, float, float, float, float, float]:
@@ -897,6 +902,11 @@ class TaskNode(Node):
                 self._detections.pop(key, None)
                 self._detect_requests.pop(key, None)
         times = {"requested_s": float(key), "answered_s": status["answered_s"]}
+        for name in ("frame_wait_ms", "queue_ms", "latency_ms"):
+            try:
+                times[name] = float(status[name])
+            except (KeyError, ValueError):
+                pass  # an error, or a perception that does not say
         if status["result"] == "error":
             return Detection("error", status.get("reason", ""), [], [], **times)
         stamp = round(float(status["image_stamp_s"]), 6)

@@ -245,8 +245,10 @@ class BinTransferProgram:
         self.start_s = 0.0  # sim time the run began
         self.motion_intervals: list[tuple[float, float, str]] = []
         self.sensing_intervals: list[tuple[float, float]] = []
-        # (request's sim time, sim time of the frame used or None, result) per detection read
-        self.detections: list[tuple[float, float | None, str]] = []
+        # Per detection read: (request's sim time, sim time of the frame used or None, result,
+        # sim time its answer arrived or None, and perception's wall ms waiting for the frame,
+        # queued and computing, each None where not said)
+        self.detections: list[tuple] = []
         self.planning_intervals: list[tuple[float, float]] = []
         self._placed_area: dict[str, float] = {}  # footprint placed under each target slot
         self._unseen_placements: list[LetGo] = []  # the target camera has not seen them yet
@@ -403,7 +405,9 @@ class BinTransferProgram:
         ended = self.io.now_s()
         self.sensing_intervals.append((detection.requested_s, detection.answered_s or ended))
         self.detections.append((detection.requested_s, detection.image_stamp_s,
-                                detection.result))
+                                detection.result, detection.answered_s or None,
+                                detection.frame_wait_ms, detection.queue_ms,
+                                detection.latency_ms))
         self._record_wait(record, "sensing", started)
         return detection
 
@@ -971,12 +975,12 @@ class BinTransferProgram:
         elif not self._already_at(above_source):
             q = io.current_q()
             if settings.mode == "async" and not io.in_view(q, "source"):
-                # Both cameras look before the arm sets off, where it stands in neither view
-                # (at the simulator's home, between the bins): the source's look is in about
-                # when the arm is over the source bin, the target's before the first placement.
+                # The source camera looks before the arm sets off, where it stands out of its
+                # view (the cell's home is between the bins): the look is in about when the arm
+                # is over the source bin. The target's first look is asked for once it is in
+                # (in the first pick): asked together, the two queued at perception, and the
+                # target's, served first, held up the first descend (by 0.3 s in a check).
                 detection_key = self._sense(io.now_s())
-                if not io.in_view(q, "target"):
-                    self._ask_first_target_look()
                 # The arm moves into the source camera's view: only once its frame is taken.
                 started = io.now_s()
                 if not io.wait_frame("source", float(detection_key), FRAME_WAIT_S):

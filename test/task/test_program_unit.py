@@ -576,7 +576,8 @@ def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
     pick_pose[:3, :3] = np.diag([1.0, -1.0, -1.0])  # the cup's z down, onto the face
     pick_pose[:3, 3] = (0.5, 0.0, 0.10)
     detection = type("D", (), {"result": "ok", "picks": [pick_pose], "objects": [low],
-                               "requested_s": 0.0, "answered_s": 0.0, "image_stamp_s": 0.0})()
+                               "requested_s": 0.0, "answered_s": 0.0, "image_stamp_s": 0.0,
+                               "frame_wait_ms": None, "queue_ms": None, "latency_ms": 200.0})()
     io = LookIo()
     task = BinTransferProgram(io, TaskSettings(approach_m=0.08, approach_clearance_m=0.05))
     slot_q = np.full(7, 0.4)
@@ -936,10 +937,12 @@ class StartIo(PlanarIo):
 
 
 @pytest.mark.parametrize("mode, start_xy, expected", [
-    # Between the bins (the simulator's home), async: both cameras look before the arm sets
-    # off, and it moves into the source camera's view once that camera's frame is taken.
-    ("async", (0.5, 0.0), ["look source", "look target", "frame source", "move to source"]),
-    # From over the target: the source looks at once, the target once the source's is in.
+    # Between the bins (the simulator's home), async: the source camera looks before the arm
+    # sets off, and it moves into that camera's view once the frame is taken. The target's
+    # look waits for the source's answer: asked together, perception served it first about
+    # half the time, and the first descend waited for it.
+    ("async", (0.5, 0.0), ["look source", "frame source", "move to source"]),
+    # From over the target: the same.
     ("async", (0.6, 0.45), ["look source", "frame source", "move to source"]),
     # In the source camera's view: move, then look (the target first, then the source).
     ("async", (0.6, -0.4), ["move to source", "look target", "read 1.6", "look source"]),
