@@ -183,6 +183,10 @@ class MotionLibrary:
     def motion(self, start: str, goal: str) -> StoredMotion | None:
         return self._motions.get((start, goal))
 
+    def drop(self, start: str, goal: str) -> None:
+        """The motion ``start -> goal`` is no longer one to use (the bins moved into it)."""
+        self._motions.pop((start, goal), None)
+
     @property
     def motions(self) -> list[StoredMotion]:
         return list(self._motions.values())

@@ -179,8 +179,26 @@ class PlannerNode(Node):
                 item = self._requests.get(timeout=0.1)
             except queue.Empty:
                 continue
+            self._place_moved_bins(planner)
             self._serve(planner, item)
         planner.close()
+
+    def _place_moved_bins(self, planner: MotionPlanner) -> None:
+        """Bins perception has measured somewhere else since they were placed (a scene reset,
+        a bin swapped): planned against where they are now, from the next request on.
+        Perception publishes a bin again only when it moved beyond its fit's spread."""
+        if not self.config.bins_from_perception:
+            return
+        with self._bins_lock:
+            bins = dict(self._measured_bins)
+        before = dict(planner.scene.bin_poses)
+        for name in planner.place_bins(bins):
+            old, new = before[name], bins[name]
+            self.get_logger().info(
+                f"bin {name} moved: x={new.center_xy_m[0]:.4f} y={new.center_xy_m[1]:.4f} "
+                f"yaw_deg={math.degrees(new.yaw_rad):.2f} (was x={old.center_xy_m[0]:.4f} "
+                f"y={old.center_xy_m[1]:.4f} yaw_deg={math.degrees(old.yaw_rad):.2f}); "
+                "planned against it from now on, the library's motions checked again")
 
     def _make_planner(self) -> MotionPlanner:
         config = self.config
@@ -198,7 +216,8 @@ class PlannerNode(Node):
         # answered that much later).
         started_s = time.monotonic()
         cache_dir = config.cache_dir or default_cache_dir()
-        planner = MotionPlanner(self.cell, settings, cache_dir=cache_dir)
+        planner = MotionPlanner(self.cell, settings, cache_dir=cache_dir,
+                                log=self.get_logger().warning)
         scene_s = time.monotonic() - started_s
         bins = self._wait_for_bins()
         if self._stop.is_set():

@@ -106,8 +106,11 @@ class PlanResult:
 
 class MotionPlanner:
     def __init__(self, cell: CellDescription, settings: PlannerSettings = PlannerSettings(),
-                 bin_poses: dict[str, BinPose] | None = None, cache_dir: str = ""):
-        """``cache_dir``: where the scene keeps the arm's self-collision matrix ("": none)."""
+                 bin_poses: dict[str, BinPose] | None = None, cache_dir: str = "",
+                 log=None):
+        """``cache_dir``: where the scene keeps the arm's self-collision matrix ("": none);
+        ``log(text)``: what the planner decides on its own (a library motion given up)."""
+        self.log = log or (lambda _text: None)
         self.cell = cell
         self.arm = cell.arm
         self.settings = settings
@@ -115,23 +118,57 @@ class MotionPlanner:
         self.velocity_limits = np.array(self.arm.velocity_limits_rad_s)
         self.acceleration_limits = np.array(self.arm.acceleration_limits_rad_s2)
         self.library: MotionLibrary | None = None
+        # After the bins moved under a prepared library: its motions found still clear of
+        # them, each checked the first time it is asked for (None: the bins have not moved).
+        self._checked_motions: set[tuple[str, str]] | None = None
 
     def close(self) -> None:
         self.scene.close()
 
-    def place_bins(self, bin_poses: dict[str, BinPose]) -> None:
-        """Plan against the measured ``bin_poses`` from now on; before the library is prepared
-        (its motions and cache key are made for the bins as they are then)."""
-        if self.library is not None:
-            raise PlanningFailed("the bins moved after the motion library was prepared for "
-                                 "them: make a new planner")
+    def place_bins(self, bin_poses: dict[str, BinPose]) -> list[str]:
+        """Plan against the measured ``bin_poses`` from now on; the names of the bins that
+        moved are returned. Before the library is prepared, its motions and cache key are made
+        for the bins as placed. After it (a scene reset, a bin swapped for another), the
+        library stays: each of its motions is checked against the bins where they are now the
+        first time it is asked for, and one that reaches into them is given up and planned
+        online from then on. Its named configurations stay where they were (a few cm off the
+        centre of a bin that moved is still over it)."""
+        moved = [name for name, pose in bin_poses.items()
+                 if self.scene.bin_poses.get(name) != pose]
         self.scene.place_bins(bin_poses)
+        if moved and self.library is not None:
+            self._checked_motions = set()
+        return moved
+
+    def _still_clear(self, motion) -> bool:
+        """Whether a library motion is clear of the bins as they are now (always, where they
+        have not moved since it was planned): its path, with the envelope it was planned with,
+        at the library's resolution and padding."""
+        pair = (motion.start, motion.goal)
+        if self._checked_motions is None or pair in self._checked_motions:
+            return True
+        previous = self.scene.attached
+        self.scene.attach(AttachedBody.envelope_of(self.cell.objects.values())
+                          if motion.carries_objects else None)
+        try:
+            blocked = self.scene.first_invalid(motion.trajectory.positions_rad,
+                                               self.settings.library.resolution_rad)
+        finally:
+            self.scene.attach(previous)
+        if blocked is None:
+            self._checked_motions.add(pair)
+            return True
+        self.library.drop(*pair)
+        self.log(f"library motion {motion.start} -> {motion.goal} reaches into the bins as "
+                 f"they are now (at its point {blocked}): planned online from now on")
+        return False
 
     # --- library ------------------------------------------------------------------------------
     def prepare_library(self, cache_dir: str, log=print, should_stop=None) -> MotionLibrary:
         self.library = build_library(
             self.scene, self.settings.library, cache_dir, self.velocity_limits,
             self.acceleration_limits, self._timed, log, should_stop)
+        self._checked_motions = None  # made for the bins as they are
         return self.library
 
     # --- requests -----------------------------------------------------------------------------
@@ -227,7 +264,8 @@ class MotionPlanner:
             goal_name = self.library.name_of(goal)
             motion = self.library.motion(start_name, goal_name) if start_name and goal_name \
                 else None
-            if motion is not None and (motion.carries_objects or attached is None):
+            if motion is not None and (motion.carries_objects or attached is None) and \
+                    self._still_clear(motion):
                 trajectory = motion.trajectory
                 if request.speed < 1.0:  # the same path, timed at the lower limits
                     trajectory = self._timed(trajectory.positions_rad, attached,

@@ -15,6 +15,7 @@ from graph_probe import GraphProbe
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
 
 from cell_core.msg_to_numpy import stamp_key
 from cell_core.numpy_to_msg import joint_trajectory_msg, seconds_to_time
@@ -45,6 +46,18 @@ class PlannerProbe:
                                  REQUESTS)
         node.create_subscription(DiagnosticStatus, "planner/status", self._on_status, REQUESTS)
         node.create_subscription(DiagnosticStatus, "planner/library", self._on_library, LATCHED)
+        self._bins_pub = node.create_publisher(MarkerArray, "perception/bins", LATCHED)
+
+    def publish_bins(self, poses: dict, cell) -> None:
+        """As perception_node does: its markers of measured bins, latched."""
+        from perception_node.bin_detection import BinEstimate
+        from perception_node.node import _bin_marker
+
+        msg = MarkerArray()
+        msg.markers = [_bin_marker(name, BinEstimate(name, pose, 500, 0.001), cell.bins[name],
+                                   index, seconds_to_time(1.0), cell.world_frame)
+                       for index, (name, pose) in enumerate(poses.items())]
+        self._bins_pub.publish(msg)
 
     key = staticmethod(stamp_key)
 
@@ -103,8 +116,11 @@ class PlannerProbe:
 
 
 @contextlib.contextmanager
-def running_cell(ros_context, domain_id, tmp_path, cache_dir, joint_names, sim=True,
-                 planner_params=None):
+def running_cell(ros_context, domain_id, tmp_path, cache_dir, cell, sim=True,
+                 planner_params=None, bins=None):
+    """``bins``: bin poses the probe publishes as perception would, before the planner is
+    waited for (it waits for them with ``bins_from_perception``)."""
+    joint_names = cell.arm.joint_names
     with NodeProcesses(domain_id, log_dir=str(tmp_path)) as processes:
         nodes = {}
         if sim:
@@ -115,6 +131,8 @@ def running_cell(ros_context, domain_id, tmp_path, cache_dir, joint_names, sim=T
             "cache_dir": str(cache_dir), **TEST_PLANNER, **(planner_params or {})})
         probe = GraphProbe(ros_context, "planner_test_probe")
         planner = PlannerProbe(probe)
+        if bins is not None:
+            planner.publish_bins(bins, cell)
         try:
             try:
                 if sim:
@@ -136,7 +154,6 @@ def running_cell(ros_context, domain_id, tmp_path, cache_dir, joint_names, sim=T
 @pytest.fixture
 def cell_factory(ros_context, domain_id, tmp_path, robot_description_ok, cell):
     def start(cache_dir, **kwargs):
-        return running_cell(ros_context, domain_id, tmp_path, cache_dir, cell.arm.joint_names,
-                            **kwargs)
+        return running_cell(ros_context, domain_id, tmp_path, cache_dir, cell, **kwargs)
     return start
 

@@ -4,6 +4,7 @@ planned, checked independently, and executed by the driver; a restart plans noth
 from __future__ import annotations
 
 import itertools
+import time
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import JointState
 
 from benchmarks.trajectory_audit import IndependentChecker, first_violation
+from cell_core.description import BinPose
 from cell_core.hermite import hermite_spline
 from cell_core.kinematics import ArmKinematics
 from cell_core.msg_to_numpy import time_to_seconds
@@ -208,3 +210,46 @@ def test_restart_takes_the_library_from_the_cache(cell_factory, cell, tmp_path):
             assert answer["status"]["source"] == "precomputed"
             times.append(float(answer["status"]["answer_time_ms"]))
         assert np.median(times) < 5.0, times
+
+
+
+def test_a_bin_perception_measures_somewhere_else_is_planned_against(cell_factory, cell,
+                                                                      tmp_path):
+    """perception/bins says a bin moved while the planner runs (a scene reset, a bin swapped):
+    the next requests are planned against it where it is now; the library's motions that now
+    reach into it are planned online (here refused: the goal is inside the new wall), the
+    others stay precomputed."""
+    nominal = {name: cell.bins[name].nominal for name in cell.bins}
+    source = nominal["source"]
+    wall_xy = np.array(source.center_xy_m) - 0.5 * source.inner_size_m[0] * np.array(
+        [np.cos(source.yaw_rad), np.sin(source.yaw_rad)])
+    swapped = BinPose(tuple(float(v) for v in wall_xy), source.yaw_rad,
+                      (source.inner_size_m[0], source.inner_size_m[1],
+                       source.inner_size_m[2] + 0.3))
+    # The probe is perception here: the bins as measured at the start, latched.
+    with cell_factory(tmp_path / "cache", sim=False, bins=nominal,
+                      planner_params={"bins_from_perception": True, "bins_wait_s": 30.0}) \
+            as (probe, planner, nodes):
+        library = dict(planner.library)
+        assert library["bins_source"] == "perception"
+        configuration = {name: np.array([float(v) for v in library[f"configuration/{name}"]
+                                         .split(",")])
+                         for name in ("home", "above_source", "above_target")}
+        requests = Requests(probe, planner, cell)
+
+        def plan(start, goal):
+            return planner.answer(requests.joint(configuration[start], configuration[goal],
+                                                 "start=planned"))["status"]
+
+        assert plan("home", "above_source")["source"] == "precomputed"
+        planner.publish_bins({"source": swapped}, cell)
+        deadline = time.monotonic() + 10.0  # until the planner has taken the message
+        while (answer := plan("home", "above_source"))["result"] == "ok":
+            assert answer["source"] == "precomputed"
+            assert time.monotonic() < deadline, "the planner never took the moved bin"
+            time.sleep(0.1)
+        assert "goal configuration" in answer["reason"], answer
+        assert plan("home", "above_target")["source"] == "precomputed"
+        probe.wait_for(lambda: "library motion home -> above_source reaches into the bins"
+                       in nodes["planner"].output() and "bin source moved" in
+                       nodes["planner"].output(), 10.0, "the planner's log of the move")

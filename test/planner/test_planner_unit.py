@@ -530,11 +530,46 @@ def test_bins_placed_after_the_scene_is_built_plan_as_bins_given_at_its_start(ce
         assert differs > 0
         key = placed.prepare_library(str(tmp_path), log=lambda _: None).report.key
         assert key == given.prepare_library(str(tmp_path), log=lambda _: None).report.key
-        with pytest.raises(PlanningFailed, match="after the motion library was prepared"):
-            placed.place_bins(moved)
     finally:
         for closing in (given, placed, unmoved):
             closing.close()
+
+
+def test_bins_that_move_under_a_prepared_library_are_planned_against(cell, tmp_path):
+    """A scene reset moves the bins, or a bin is swapped, while the planner runs: it plans
+    against them where they are now. A library motion still clear of them stays precomputed;
+    one that reaches into them is given up, said so, and never given again."""
+    logged = []
+    planner = MotionPlanner(cell, PlannerSettings(library=SMALL_LIBRARY), log=logged.append)
+    try:
+        configurations = planner.prepare_library(str(tmp_path), log=lambda _: None).configurations
+        names = tuple(cell.arm.joint_names)
+
+        def plan(start, goal):
+            return planner.plan_joint(JointRequest(names, configurations[start],
+                                                   configurations[goal]))
+
+        assert plan("home", "above_source").source == "precomputed"
+        nominal = {name: cell.bins[name].nominal for name in cell.bins}
+        assert planner.place_bins(nominal) == []  # where they were: nothing to check again
+        # A taller source bin, set down with a wall right under the tool over its old centre.
+        source = nominal["source"]
+        yaw = source.yaw_rad
+        wall_xy = np.array(source.center_xy_m) - 0.5 * source.inner_size_m[0] * np.array(
+            [np.cos(yaw), np.sin(yaw)])
+        swapped = BinPose(tuple(wall_xy), yaw, (source.inner_size_m[0], source.inner_size_m[1],
+                                                source.inner_size_m[2] + 0.3))
+        assert planner.place_bins({"source": swapped}) == ["source"]
+        assert plan("home", "above_target").source == "precomputed"  # clear of it
+        assert logged == []
+        with pytest.raises(PlanningFailed, match="goal configuration"):
+            plan("home", "above_source")  # planned online: its goal is inside the new wall
+        assert len(logged) == 1 and "home -> above_source" in logged[0]
+        assert planner.library.motion("home", "above_source") is None
+        planner.place_bins(nominal)  # back where the library was planned: clear again
+        assert plan("home", "above_source").source == "online"
+    finally:
+        planner.close()
 
 
 def test_the_self_collision_matrix_is_sampled_once_and_read_from_the_cache_after(
