@@ -603,8 +603,14 @@ class TaskNode(Node):
         self.set_suction(self._vacuum, timeout_s=30.0)
         called = time.monotonic()
         # Both bins seen once: the planner builds its motion library where they really are.
-        for bin_name in self.cell.bins:
-            self.request_detection(self.now_s(), bin_name)
+        # Only until it has: asked again at every run's start, these looks queued at
+        # perception ahead of the run's first (0.23-0.64 s in a bench after the first scene),
+        # and a bin that moved since is measured by the run's own looks anyway.
+        with self._condition:
+            library_ready = self._library is not None
+        if not library_ready:
+            for bin_name in self.cell.bins:
+                self.request_detection(self.now_s(), bin_name)
         self._wait(lambda: self._library is not None, 600.0, "the planner's motion library")
         self.get_logger().info(
             f"ready after {time.monotonic() - started:.2f} s (wall): the driver, perception "
