@@ -192,7 +192,13 @@ class PlannerNode(Node):
         with self._bins_lock:
             bins = dict(self._measured_bins)
         before = dict(planner.scene.bin_poses)
-        for name in planner.place_bins(bins):
+        try:
+            moved = planner.place_bins(bins)
+        except ValueError as error:  # a bin the cell does not have: the worker carries on
+            self.get_logger().error(f"perception/bins not placed: {error}",
+                                    throttle_duration_sec=10.0)
+            return
+        for name in moved:
             old, new = before[name], bins[name]
             self.get_logger().info(
                 f"bin {name} moved: x={new.center_xy_m[0]:.4f} y={new.center_xy_m[1]:.4f} "
