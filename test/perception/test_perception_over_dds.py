@@ -35,6 +35,12 @@ def test_detection_on_the_simulated_cell(perception_factory, cell):
         status = perception.status(key)
         assert status["result"] == "ok", status
         assert float(status["image_stamp_s"]) >= float(key)
+        # Where its time went, each a duration [ms]: a frame after the request, the queue
+        # (nothing before it here), the fit.
+        waited = {name: float(status[name]) for name in ("frame_wait_ms", "queue_ms",
+                                                         "latency_ms")}
+        assert all(0.0 <= ms < 30000.0 for ms in waited.values()), waited
+        assert waited["latency_ms"] > 1.0, waited  # a fit of twelve objects is not free
         probe.wait_for(lambda: perception.picks and perception.bins, 10.0, "picks and bins")
         picks = perception.picks[-1]
         assert time_to_seconds(picks.header.stamp) == pytest.approx(
