@@ -724,6 +724,9 @@ class BinTransferProgram:
                     support_z_m + float(box[2])))
             else:
                 record.result = "dropped"
+                if carried:  # (lost in the transfer: said so above)
+                    record.add_note("vacuum lost while lowered into the target bin: fell "
+                                    "into it or over its wall (the target's next look says)")
                 self.failed_attempts += 1
             ahead = self._look_ahead_async(ahead, *look)
             if not place.failed:
