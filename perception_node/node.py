@@ -246,8 +246,7 @@ class PerceptionNode(Node):
 
     def _serve(self, request: Request, frame: Frame, info) -> None:
         k, width, height = info
-        started = time.perf_counter()
-        began_wall_s = time.monotonic()
+        started = time.monotonic()
         try:
             detection = detect_bin_contents(self.cell, request.camera, frame.rgb, frame.depth_m,
                                             k, (width, height),
@@ -267,11 +266,11 @@ class PerceptionNode(Node):
                                  f"internal error: {type(error).__name__}: {error}",
                                  frame.stamp_s)
             return
-        latency_ms = 1000 * (time.perf_counter() - started)
+        latency_ms = 1000 * (time.monotonic() - started)
         # Where the time before it went: waiting for a frame newer than the request, then
         # behind other requests in the worker's queue (wall clock).
         waits_ms = {"frame_wait_ms": 1000 * (request.paired_wall_s - request.received_wall_s),
-                    "queue_ms": 1000 * (began_wall_s - request.paired_wall_s)}
+                    "queue_ms": 1000 * (started - request.paired_wall_s)}
         self._publish_detection(request, frame, detection, k, latency_ms, waits_ms)
 
     def _publish_detection(self, request: Request, frame: Frame, detection: Detection, k,

@@ -939,8 +939,7 @@ class StartIo(PlanarIo):
 @pytest.mark.parametrize("mode, start_xy, expected", [
     # Between the bins (the simulator's home), async: the source camera looks before the arm
     # sets off, and it moves into that camera's view once the frame is taken. The target's
-    # look waits for the source's answer: asked together, perception served it first about
-    # half the time, and the first descend waited for it.
+    # look waits for the source's answer: asked together, the two queued at perception.
     ("async", (0.5, 0.0), ["look source", "frame source", "move to source"]),
     # From over the target: the same.
     ("async", (0.6, 0.45), ["look source", "frame source", "move to source"]),
