@@ -204,6 +204,8 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
         if image_s is not None and image_s < requested_s - 1e-6)
     # (requested, frame, result, answered, frame wait, queue, latency): in --out's runs.json
     result["detections"] = report.get("detections", [])
+    # per transfer, sim s from its sending to the driver's start (its look is timed from that)
+    result["start_lags_s"] = report.get("start_lags_s", [])
     return result
 
 
@@ -338,7 +340,8 @@ def main(argv=None) -> int:
         "per_mode": {mode: aggregate(runs, mode) for mode in modes},
         "runs": [
             {k: v for k, v in r.items()
-             if k not in ("picks", "motion", "sensing", "planning", "detections")}
+             if k not in ("picks", "motion", "sensing", "planning", "detections",
+                          "start_lags_s")}
             for r in runs
         ],
     }

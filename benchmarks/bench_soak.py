@@ -96,6 +96,16 @@ def pick_outcomes(runs: list[dict], top: int = 12) -> dict:
             "failure_reasons": dict(reasons.most_common(top))}
 
 
+def lag_summary(runs: list[dict]) -> dict:
+    """Sim seconds from a transfer's sending to its start as the joint states show it (the
+    look during the transfer is timed from that start): median, 95th percentile, largest."""
+    lags = sorted(lag for run in runs for lag in run.get("start_lags_s", []))
+    if not lags:
+        return {}
+    return {"transfers": len(lags), "median": lags[len(lags) // 2],
+            "p95": lags[min(len(lags) - 1, int(0.95 * len(lags)))], "max": lags[-1]}
+
+
 def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
                  growth_limit: float = 0.10, success_target: float = 0.99) -> dict:
     attempts = sum(r["attempts"] for r in runs)
@@ -116,6 +126,7 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "rss_kb_final": final_kb,
         "rss_growth": growth,
         "pick_outcomes": pick_outcomes(runs),
+        "transfer_start_lag_s": lag_summary(runs),
         "unrecovered_faults": len(task_failures) + len(exited),
         "task_failures": task_failures,
         "nodes_exited": exited,

@@ -744,6 +744,21 @@ class TaskNode(Node):
         plan.sent_s = self.now_s()
         self._trajectory_pub.publish(plan.msg)
 
+    def wait_started(self, plan: Plan) -> float:
+        """The sim time the driver began ``plan``, as the joint states show it: the first one
+        after its sending with the arm moving (it was sent with the arm at rest, ``start``).
+        A plan the arm is not seen to begin by its end (too short to be seen, stopped by the
+        e-stop or refused) began, for this, when it was sent."""
+        def moving():
+            state = self._joint
+            return state is not None and state[0] > plan.sent_s and \
+                float(np.max(np.abs(state[2]))) > REST_VELOCITY_RAD_S
+        try:
+            self._wait(moving, max(plan.duration_s, SHORTEST_MOVE_S), "the arm to begin a move")
+        except TaskFailed:
+            return plan.sent_s
+        return self._joint[0]
+
     def wait_arrival(self, plan: Plan, contact: bool = False) -> np.ndarray:
         """MoveIt's execution monitoring: at the goal by 1.1 x duration + 0.5 s. A move into
         contact ends where the object stops it: then it has arrived once it has come to rest
@@ -1012,6 +1027,7 @@ class TaskNode(Node):
             "failed_attempts": program.failed_attempts,
             "picks": [vars(p) for p in program.picks],
             "motion": program.motion_intervals, "sensing": program.sensing_intervals,
+            "start_lags_s": program.start_lags_s,
             "planning": program.planning_intervals, "start_s": program.start_s,
             "detections": program.detections, "peer_losses": dict(self.peer_losses),
             "requests_sent_again": dict(self.unanswered),

@@ -244,6 +244,9 @@ class BinTransferProgram:
         self.stir_records: list[PickRecord] = []  # recovery pushes through the clutter
         self.start_s = 0.0  # sim time the run began
         self.motion_intervals: list[tuple[float, float, str]] = []
+        # Per transfer: sim time from its sending to the driver's start, as the joint states
+        # show it (the look during the transfer is timed from that start)
+        self.start_lags_s: list[float] = []
         self.sensing_intervals: list[tuple[float, float]] = []
         # Per detection read: (request's sim time, sim time of the frame used or None, result,
         # sim time its answer arrived or None, and perception's wall ms waiting for the frame,
@@ -670,8 +673,8 @@ class BinTransferProgram:
             # Once the arm and what it holds are out of the source camera's view of the bin
             # (a held object still over it was seen as one more object there, and picked)
             if settings.mode == "async":
-                sense_at = io.now_s() + self._source_clear_after_s(transfer, box)
-                self._execute_and_sense(transfer, "transfer", record, sense_at)
+                self._execute_and_sense(transfer, "transfer", record,
+                                        self._source_clear_after_s(transfer, box))
                 detection_key = self._pending_detection
             else:
                 self._execute(transfer, "transfer", record)
@@ -1066,11 +1069,17 @@ class BinTransferProgram:
             "it was let go")
 
     # --- overlap ----------------------------------------------------------------------------
-    def _execute_and_sense(self, plan, label, record, sense_at_s: float) -> None:
-        """Run ``plan``; at ``sense_at_s``, ask the source camera for a look."""
+    def _execute_and_sense(self, plan, label, record, sense_after_s: float) -> None:
+        """Run ``plan``; ``sense_after_s`` into it, ask the source camera for a look."""
         started = self.io.now_s()
         self.io.start(plan)
-        self.io.wait_until(sense_at_s)
+        # Timed from where the joint states show the driver began it, not from the sending:
+        # the driver starts a plan on receipt, and the transport's delay is more sim time the
+        # faster the simulator runs. Timed from the sending, at the top real-time factor looks
+        # saw the held object still over the bin, and the next pick was made on it.
+        began_s = self.io.wait_started(plan)
+        self.start_lags_s.append(began_s - started)
+        self.io.wait_until(began_s + sense_after_s)
         self._pending_detection = self._sense(self.io.now_s())
         self.io.wait_arrival(plan)
         self.motion_intervals.append((started, self.io.now_s(), label))

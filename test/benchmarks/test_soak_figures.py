@@ -61,3 +61,14 @@ def test_pick_outcomes_count_results_and_the_reasons_of_failures():
                                      "unfinished": 1}
     assert outcomes["failure_reasons"] == {"plan_failed: descend": 2, "no_seal": 1,
                                            "unfinished": 1}
+
+
+def test_the_transfer_start_lags_are_summarized_over_every_run():
+    from benchmarks.bench_soak import lag_summary
+
+    runs = [{"start_lags_s": [0.01 * i for i in range(1, 11)]}, {"start_lags_s": [0.5]}, {}]
+    summary = lag_summary(runs)
+    assert summary["transfers"] == 11
+    assert summary["median"] == pytest.approx(0.06) and summary["max"] == pytest.approx(0.5)
+    assert summary["p95"] == pytest.approx(0.5)  # 10.45th of 11: the largest
+    assert lag_summary([{}]) == {}  # nothing said: nothing made up
