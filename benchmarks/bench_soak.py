@@ -148,7 +148,8 @@ def main(argv=None) -> int:
     parser.add_argument("--rtf", type=float, default=0.0, help="real-time factor; 0 = max")
     parser.add_argument("--time-limit", type=float, default=400.0, help="[sim s] per scene")
     parser.add_argument("--json", help="write the figures to this file")
-    parser.add_argument("--out", default=None, help="logs (default runs/soak-<time>)")
+    parser.add_argument("--out", default=None,
+                        help="logs and runs.json (default runs/soak-<time>)")
     parser.add_argument("-p", "--param", action="append", default=[], metavar="NODE.NAME:=VALUE",
                         help="set a node parameter for every scene (repeatable)")
     args = parser.parse_args(argv)
@@ -234,6 +235,8 @@ def main(argv=None) -> int:
                                     "picks_per_hour", "stop_reason", "rss_kb")} for r in runs],
     }
     console.print_json(json.dumps({k: v for k, v in report.items() if k != "runs"}))
+    with open(os.path.join(out, "runs.json"), "w", encoding="utf-8") as stream:
+        json.dump(runs, stream, default=float)  # each pick, wait and detection, as in bench cell
     if args.json:
         with open(args.json, "w", encoding="utf-8") as stream:
             json.dump(report, stream, indent=2, default=float)

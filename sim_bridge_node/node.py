@@ -380,7 +380,9 @@ class SimBridgeNode(Node):
             self.get_logger().info(
                 f"hold of object {hold.object_index} ({name}) from sim {hold.since_s:.2f} s "
                 f"ended by {hold.end.value}: peak load {hold.peak_load_n:.1f} N, "
-                f"{hold.peak_load_n / force_n:.0%} of the holding force")
+                f"{hold.peak_load_n / force_n:.0%} of the holding force; held "
+                f"{np.hypot(*hold.centre_in_tool_m[:2]):.3f} m off its centre of mass, "
+                f"{hold.centre_in_tool_m[2]:.3f} m below the lip")
 
     def _say_lost(self, index: int, model_name: str, before: str) -> None:
         """Evaluation only: where an object fell out, and how fast, next to the tool."""

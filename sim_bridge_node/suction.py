@@ -58,6 +58,9 @@ class HoldRecord:
     since_s: float
     end: HoldEnd
     peak_load_n: float
+    # where the object's centre of mass was, in tool axes, when it sealed [m]: its distance
+    # from the cup's axis is the lever of the peel moment
+    centre_in_tool_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,7 @@ class SuctionGripper:
         self._constraint: int | None = None
         self._held_mass_kg = 0.0
         self._held_since_s = 0.0
+        self._held_centre_in_tool_m = (0.0, 0.0, 0.0)
         self._peak_load_n = 0.0
         self._slip_at_s: float | None = None
         # An object that slipped off does not seal again until the suction is switched off:
@@ -167,6 +171,7 @@ class SuctionGripper:
         position, orientation = self.client.getBasePositionAndOrientation(body)
         tool_from_object = invert(tool_pose) @ matrix_from_xyz_quat(position, orientation)
         xyz, quat = xyz_quat_from_matrix(tool_from_object)
+        self._held_centre_in_tool_m = tuple(float(v) for v in xyz)
         arm = self.world.arm
         self._constraint = self.client.createConstraint(
             arm.body_id, arm.tool_link_index, body, -1, pybullet.JOINT_FIXED, (0, 0, 0),
@@ -185,7 +190,8 @@ class SuctionGripper:
 
     def _drop(self, why: HoldEnd) -> HoldEnd:
         self.hold_log.append(HoldRecord(self.world.object_index(self.held_body),
-                                        self._held_since_s, why, self._peak_load_n))
+                                        self._held_since_s, why, self._peak_load_n,
+                                        self._held_centre_in_tool_m))
         if self._constraint is not None:
             self.client.removeConstraint(self._constraint)
         self._constraint = None

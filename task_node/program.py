@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cell_core.errors import CellError
+from task_node.attempts import AttemptCounts
 from task_node.camera_view import clear_from_s
 from task_node.grasp import (
     along_tool_z,
@@ -425,7 +426,7 @@ class BinTransferProgram:
         detection_key = self._begin(above_source, first)
         self._carried_waits = first.waits
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
-        attempts_by_object: dict[str, int] = {}
+        attempts_by_object = AttemptCounts()
         index = 0
         planned_descend = None  # (plan key, pick, object, detection) planned ahead in async
         approach_from = ""  # the target slot a planned approach starts at (then not a key)
@@ -517,10 +518,11 @@ class BinTransferProgram:
                     # No straight approach from above the bin, every cup turn tried: asking
                     # again after another look gives the same answer until the pile changes
                     # (a stir clears the count). The next pick of the same look, at once.
-                    attempts_by_object[_key(pick)] = settings.max_attempts_per_object
+                    attempts_by_object.add(pick["pose"], _name(record),
+                                           settings.max_attempts_per_object)
                     still_valid = detection
                     continue
-                attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
+                attempts_by_object.add(pick["pose"], _name(record))
                 detection_key = self._sense(io.now_s())
                 continue
             box = held_box_in_tool(seen, pick["contact"]) if seen else (
@@ -631,7 +633,7 @@ class BinTransferProgram:
                     self._retreat(lift, lift_path, record)
                 record.result = "no_seal"
                 self.failed_attempts += 1
-                attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
+                attempts_by_object.add(pick["pose"], _name(record))
                 self._close(record)
                 detection_key = self._sense(io.now_s())
                 continue
@@ -649,6 +651,7 @@ class BinTransferProgram:
                                          above_source):
                 detection_key = self._sense(io.now_s())
                 continue
+            attempts_by_object.pile_changed()  # out of the bin: what was put off is tried
             if not raise_m:
                 self._onto(above_source, lifted, f"held={held};start=planned{pace}", "lift",
                            record)
@@ -862,7 +865,7 @@ class BinTransferProgram:
         record.result = "dropped"
         record.add_note("vacuum lost during the lift: fell back into the source bin")
         self.failed_attempts += 1
-        attempts_by_object[_key(pick)] = attempts_by_object.get(_key(pick), 0) + 1
+        attempts_by_object.add(pick["pose"], _name(record))
         self.io.set_suction(False)
         self._onto(above_source, lifted, "start=planned", "lift", record)
         self._close(record)
@@ -1276,13 +1279,21 @@ class BinTransferProgram:
 
     # --- choices ----------------------------------------------------------------------------
     def _choose(self, detection, attempts_by_object):
-        """Perception's best pick that has not failed too often, with the object it is on."""
+        """Perception's best pick on an object that has not failed too often, with the object
+        it is on; first one that has not failed since an object last came out of the bin
+        (task_node.attempts)."""
+        allowed = []
         for pick_pose in detection.picks:
-            if attempts_by_object.get(_key_pose(pick_pose), 0) >= \
+            seen = object_at(pick_pose, detection.objects)
+            name = seen.name if seen else None
+            if attempts_by_object.failures(pick_pose, name) >= \
                     self.settings.max_attempts_per_object:
                 continue
-            seen = object_at(pick_pose, detection.objects)
-            return self._pick_poses(pick_pose), seen
+            if not attempts_by_object.deferred(pick_pose, name):
+                return self._pick_poses(pick_pose), seen
+            allowed.append((pick_pose, seen))
+        if allowed:
+            return self._pick_poses(allowed[0][0]), allowed[0][1]
         return None
 
     def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0,
@@ -1376,10 +1387,9 @@ def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:
     return YAW_RETRIES_DEG if TOOL_LINK_MARK in descend_reason else ()
 
 
-def _key_pose(pose_world: np.ndarray) -> str:
-    """Picks within 2 cm count as the same object for the attempt limit."""
-    x, y, z = (math.floor(v / 0.02) for v in pose_world[:3, 3])
-    return f"{x},{y},{z}"
+def _name(record: PickRecord) -> str | None:
+    """The name of the object a pick was made on, for the attempt counts (None: not known)."""
+    return None if record.object_name in ("", "unknown") else record.object_name
 
 
 def stir_target(objects: list, stirs_before: int):
@@ -1397,5 +1407,3 @@ def _asked(key_or_ask) -> str:
     return key_or_ask() if callable(key_or_ask) else key_or_ask
 
 
-def _key(pick) -> str:
-    return _key_pose(pick["pose"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from task_node.attempts import AttemptCounts
 from task_node.grasp import along_tool_z, toward_vertical, turned_about_z
 from task_node.program import (
     BinTransferProgram,
@@ -581,22 +582,63 @@ def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
     io = LookIo()
     task = BinTransferProgram(io, TaskSettings(approach_m=0.08, approach_clearance_m=0.05))
     slot_q = np.full(7, 0.4)
-    assert task._look_ahead(slot_q, "look", {}, PickRecordStub()) is None
+    assert task._look_ahead(slot_q, "look", AttemptCounts(), PickRecordStub()) is None
     assert io.asked == []
     io.ready = True
-    key, pick, object_seen, _ = task._look_ahead(slot_q, "look", {}, PickRecordStub())
+    key, pick, object_seen, _ = task._look_ahead(slot_q, "look", AttemptCounts(), PickRecordStub())
     assert key == "approach" and object_seen is low
     start, poses, options = io.asked[-1]
     assert np.array_equal(start, slot_q) and "via=above_source" in options
     assert [p[2, 3] for p in poses] == pytest.approx([0.18, 0.096])  # pre, then contact
     # A cereal box standing 30 cm high beside it: first 5 cm above its top, then down.
     detection.objects = [low, tall]
-    task._look_ahead(slot_q, "look", {}, PickRecordStub())
+    task._look_ahead(slot_q, "look", AttemptCounts(), PickRecordStub())
     _, poses, _ = io.asked[-1]
     assert [p[2, 3] for p in poses] == pytest.approx([0.35, 0.18, 0.096])
     np.testing.assert_allclose(poses[0][:2, 3], poses[1][:2, 3])  # straight down onto pre
     detection.picks = []
-    assert task._look_ahead(slot_q, "look", {}, PickRecordStub()) == "nothing"
+    assert task._look_ahead(slot_q, "look", AttemptCounts(), PickRecordStub()) == "nothing"
+
+
+def test_a_pick_goes_to_an_object_that_has_not_just_failed_while_the_look_offers_one():
+    """Perception's order, but an object that failed since an object last came out of the bin
+    is put off; only objects over the attempt limit are left out."""
+    from task_node.grasp import SeenObject
+
+    class ChooseIo(HoldingIo):
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+    def at(x):
+        pose = np.eye(4)
+        pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        pose[:3, 3] = (x, 0.0, 0.10)
+        return pose
+
+    shoe, cube = at(0.40), at(0.55)
+    def box(name, x, size_m):  # lying flat, its top face at the pick's 0.10 m
+        pose = np.eye(4)
+        pose[:3, 3] = (x, 0.0, 0.10 - size_m[2] / 2)
+        return SeenObject(name, pose, np.array(size_m), False)
+
+    objects = [box("shoe_box", 0.40, (0.25, 0.15, 0.10)), box("cube", 0.55, (0.05,) * 3)]
+    detection = type("D", (), {"picks": [shoe, cube], "objects": objects})()
+    task = BinTransferProgram(ChooseIo(), TaskSettings(max_attempts_per_object=3))
+    attempts = AttemptCounts()
+    assert task._choose(detection, attempts)[1].name == "shoe_box"  # perception's best
+    attempts.add(shoe, "shoe_box")  # its lift dropped it
+    assert task._choose(detection, attempts)[1].name == "cube"
+    detection.picks = [shoe]
+    pick, seen_object = task._choose(detection, attempts)  # only it: tried, put off or not
+    assert seen_object.name == "shoe_box" and np.allclose(pick["pose"], shoe)
+    detection.picks = [shoe, cube]
+    attempts.pile_changed()  # the cube came out
+    assert task._choose(detection, attempts)[1].name == "shoe_box"
+    attempts.add(shoe, "shoe_box", failures=2)  # three now: left in the bin
+    attempts.pile_changed()
+    assert task._choose(detection, attempts)[1].name == "cube"
+    detection.picks = [shoe]
+    assert task._choose(detection, attempts) is None
 
 
 class PickRecordStub:
@@ -864,7 +906,7 @@ def test_the_driver_is_down_after_its_silence_unless_this_node_itself_stood_stil
 def test_an_object_that_came_off_the_cup_during_the_lift_is_not_carried_to_the_target():
     """Vacuum lost by the end of the lift: suction off, the raised lift's end brought onto
     above_source, the attempt counted against the object, and no transfer asked for."""
-    from task_node.program import PickRecord, _key
+    from task_node.program import PickRecord
 
     class DroppedIo(HoldingIo):
         def vacuum(self):
@@ -874,16 +916,17 @@ def test_an_object_that_came_off_the_cup_during_the_lift_is_not_carried_to_the_t
     task = program(io)
     above_source = np.full(7, 0.5)
     pick = {"pose": np.eye(4)}
-    attempts: dict = {}
+    attempts = AttemptCounts()
     lifted = FakePlan("lift")
     lifted.final_q = above_source + 0.05  # a raised lift ends above above_source
-    record = PickRecord(1)
+    record = PickRecord(1, object_name="shoe_box")
     assert task._held_after_lift(record, pick, attempts, lifted, above_source)
     assert io.calls == [] and record.result == "" and task.failed_attempts == 0
     io.vacuum_on = False  # it came off on the way up
     assert not task._held_after_lift(record, pick, attempts, lifted, above_source)
     assert record.result == "dropped" and "during the lift" in record.note
-    assert task.failed_attempts == 1 and attempts == {_key(pick): 1}
+    assert task.failed_attempts == 1 and attempts.failures(np.eye(4), "shoe_box") == 1
+    assert attempts.failures(np.eye(4), "cube") == 0  # another object, where it was
     assert io.calls == [("suction", False), ("joint", "start=planned")]  # nothing held
     assert io.executed == ["joint1:ok"]
 

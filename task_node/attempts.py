@@ -1,0 +1,96 @@
+"""Failed pick attempts per object, for the task's limit on them. No rclpy here.
+
+The task sees objects anew in each look, with no identity from one look to the next; an object
+is told by where its pick point was and what perception took it for. A pick within
+``SAME_OBJECT_M`` of one that failed, on an object of the same name (or either unnamed), counts
+against the same object.
+
+Keyed before on the 2 cm grid cell of the pick point, a shoe box pinned in the pile (dropped
+by overload in its lift, 51-167 N against the cup's 40 N, held 1 cm off its centre of mass)
+fell back a few millimetres off each time, often across a cell's edge, and was tried 15 times
+in a row in a 12-object scene (seed 1021 at rtf 0): the limit of 3 never applied. Told by
+distance, it is left after its third failure (until a stir clears the counts).
+
+An object that failed is also put off until another object has come out of the bin (lifted
+and still held: ``deferred``):
+the next pick goes to another object where a look offers one, and the pile around the first
+changes before it is tried again (the shoe box above came out once the objects leaning on it
+were gone). Where a look offers only objects put off, they are tried: putting off reorders,
+only the limit leaves an object in the bin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SAME_OBJECT_M = 0.04  # picks this close (3D) on objects of one name count as one object [m]
+
+
+@dataclass
+class _Entry:
+    xyz_world: np.ndarray
+    name: str | None
+    failures: int
+    deferred: bool = False
+
+
+class AttemptCounts:
+    """Failures per object, the object told by its pick point and name (see the module)."""
+
+    def __init__(self, same_object_m: float = SAME_OBJECT_M):
+        self.same_object_m = same_object_m
+        self._entries: list[_Entry] = []
+
+    def _find(self, pose_world: np.ndarray, name: str | None) -> _Entry | None:
+        xyz = np.asarray(pose_world, dtype=float)[:3, 3]
+        best, best_m = None, self.same_object_m
+        for entry in self._entries:
+            if name is not None and entry.name is not None and name != entry.name:
+                continue
+            distance_m = float(np.linalg.norm(entry.xyz_world - xyz))
+            if distance_m <= best_m:
+                best, best_m = entry, distance_m
+        return best
+
+    def failures(self, pose_world: np.ndarray, name: str | None = None) -> int:
+        """Failed attempts at the object picked at ``pose_world`` (a (4, 4) pose)."""
+        entry = self._find(pose_world, name)
+        return 0 if entry is None else entry.failures
+
+    def add(self, pose_world: np.ndarray, name: str | None = None, failures: int = 1) -> int:
+        """One more failure (or ``failures``) at that object; it is then known where it was
+        last picked. Returns its count."""
+        entry = self._find(pose_world, name)
+        xyz = np.asarray(pose_world, dtype=float)[:3, 3].copy()
+        if entry is None:
+            entry = _Entry(xyz, name, 0)
+            self._entries.append(entry)
+        entry.xyz_world, entry.failures = xyz, entry.failures + failures
+        entry.deferred = True
+        if entry.name is None:
+            entry.name = name
+        return entry.failures
+
+    def deferred(self, pose_world: np.ndarray, name: str | None = None) -> bool:
+        """Whether the object picked at ``pose_world`` failed since an object last came out."""
+        entry = self._find(pose_world, name)
+        return entry is not None and entry.deferred
+
+    def pile_changed(self) -> None:
+        """An object came out of the bin: nothing is put off any more."""
+        for entry in self._entries:
+            entry.deferred = False
+
+    def clear(self) -> None:
+        self._entries.clear()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __repr__(self) -> str:
+        return "AttemptCounts({})".format(", ".join(
+            f"{e.name or '?'} at {np.round(e.xyz_world, 3).tolist()}: {e.failures}"
+            f"{' (put off)' if e.deferred else ''}"
+            for e in self._entries))

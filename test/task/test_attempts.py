@@ -1,0 +1,55 @@
+"""The task's failed-attempt counts: an object told by where it was picked and its name."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from task_node.attempts import AttemptCounts
+
+
+def _at(x, y, z):
+    pose = np.eye(4)
+    pose[:3, 3] = (x, y, z)
+    return pose
+
+
+def test_a_pick_a_few_millimetres_off_across_a_grid_edge_is_the_same_object():
+    counts = AttemptCounts(same_object_m=0.04)
+    # The shoe box of seed 1021 fell back a few mm off after each drop: 0.399 -> 0.401 crossed
+    # the edge of the 2 cm cell the counts were keyed on before.
+    for x in (0.399, 0.401, 0.405):
+        counts.add(_at(x, -0.2, 0.12), "shoe_box")
+    assert counts.failures(_at(0.402, -0.2, 0.12), "shoe_box") == 3
+    assert len(counts) == 1
+
+
+def test_another_object_or_one_farther_away_is_not_counted_against():
+    counts = AttemptCounts(same_object_m=0.04)
+    counts.add(_at(0.40, -0.20, 0.12), "shoe_box", failures=3)
+    assert counts.failures(_at(0.41, -0.20, 0.12), "cube") == 0  # its neighbour
+    assert counts.failures(_at(0.45, -0.20, 0.12), "shoe_box") == 0  # 5 cm away
+    assert counts.failures(_at(0.40, -0.20, 0.17), "shoe_box") == 0  # one on top of it
+    assert counts.failures(_at(0.41, -0.20, 0.12)) == 3  # name not known: where it is decides
+    counts.add(_at(0.42, -0.20, 0.12))  # unnamed: counted on the nearest
+    assert counts.failures(_at(0.42, -0.20, 0.12), "shoe_box") == 4
+
+
+def test_the_nearest_of_two_counts_and_it_follows_the_object():
+    counts = AttemptCounts(same_object_m=0.04)
+    counts.add(_at(0.30, 0.0, 0.1), "cube")
+    counts.add(_at(0.36, 0.0, 0.1), "cube", failures=2)
+    assert counts.failures(_at(0.34, 0.0, 0.1), "cube") == 2  # nearer the second
+    counts.add(_at(0.39, 0.0, 0.1), "cube")  # the second, moved on by 3 cm
+    assert counts.failures(_at(0.42, 0.0, 0.1), "cube") == 3  # found where it is now
+    counts.clear()
+    assert counts.failures(_at(0.39, 0.0, 0.1), "cube") == 0 and len(counts) == 0
+
+
+def test_an_object_that_failed_is_put_off_until_another_comes_out():
+    counts = AttemptCounts()
+    counts.add(_at(0.40, -0.20, 0.12), "shoe_box")
+    assert counts.deferred(_at(0.401, -0.20, 0.12), "shoe_box")
+    assert not counts.deferred(_at(0.30, -0.20, 0.12), "cube")
+    counts.pile_changed()
+    assert not counts.deferred(_at(0.40, -0.20, 0.12), "shoe_box")
+    assert counts.failures(_at(0.40, -0.20, 0.12), "shoe_box") == 1  # the count stays
