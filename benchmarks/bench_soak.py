@@ -5,7 +5,9 @@ The four nodes start once and stay up; scenes are run back to back as in ``./cel
 pick attempts. Measured (issue 6, item 11):
 
 - ``success_rate``: successful attempts over all attempts (a transfer is a success; a drop, a
-  failed seal or a descend that could not be planned is not);
+  failed seal or a descend that could not be planned is not); beside it
+  ``success_rate_of_descends``, over the attempts the arm went down for (a refused descend left
+  out: the arm did not move);
 - each node's resident memory (its process and its children, from ``/proc``), at the end of
   the first scene that brings the picks to ``--baseline-picks`` (100) and at the end, and the
   growth between them;
@@ -114,18 +116,26 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
                      if str(r["stop_reason"]).startswith("failed")]
     growth = memory_growth(baseline_kb, final_kb) if baseline_kb and final_kb else {}
     success_rate = (attempts - failed) / attempts if attempts else None
+    outcomes = pick_outcomes(runs)
+    # Of the attempts the arm went down for: a descend the planner refused (the arm does not
+    # move, and the next pick is chosen) is a failed attempt above, as issue 6 is read here,
+    # and left out of this one, which is what a pick rate on a real cell counts.
+    refused = outcomes["by_result"].get("plan_failed", 0)
+    descended = attempts - refused
     return {
         "scenes": len(runs),
         "attempts": attempts,
         "failed_attempts": failed,
         "success_rate": success_rate,
+        "descends_refused": refused,
+        "success_rate_of_descends": (attempts - failed) / descended if descended > 0 else None,
         "objects_total": sum(r["objects_total"] for r in runs),
         "objects_transferred": sum(r["objects_transferred"] for r in runs),
         "objects_lost": sum(r["objects_lost"] for r in runs),
         "rss_kb_baseline": baseline_kb,
         "rss_kb_final": final_kb,
         "rss_growth": growth,
-        "pick_outcomes": pick_outcomes(runs),
+        "pick_outcomes": outcomes,
         "transfer_start_lag_s": lag_summary(runs),
         "unrecovered_faults": len(task_failures) + len(exited),
         "task_failures": task_failures,

@@ -1010,3 +1010,36 @@ def test_an_arm_whose_first_frame_never_comes_sets_off_and_says_so():
     BinTransferProgram(io, TaskSettings(mode="async"))._begin(np.array([0.6, -0.5]), first)
     assert io.log[-1] == "move to source"
     assert "no source frame" in first.note
+
+
+def test_the_look_during_a_transfer_is_timed_from_where_the_driver_began_it():
+    """The driver starts a trajectory on receipt; 0.08 s (sim) after the sending here. The
+    look is asked for that far past the move's clear time too, and the lag is kept."""
+    from task_node.program import PickRecord
+
+    class DriverIo(ClockIo):
+        def __init__(self):
+            super().__init__({})
+            self.sent_s = None
+
+        def start(self, plan):
+            self.sent_s = self.time_s
+
+        def wait_started(self, plan):
+            self.time_s = max(self.time_s, self.sent_s + 0.08)
+            return self.sent_s + 0.08
+
+        def wait_arrival(self, plan, contact=False):
+            self.time_s = max(self.time_s, self.sent_s + 0.08 + plan.duration_s)
+            return np.zeros(7)
+
+    io = DriverIo()
+    io.time_s = 10.0
+    task = BinTransferProgram(io, TaskSettings())
+    plan = FakePlan("transfer")
+    plan.duration_s = 1.2
+    record = PickRecord(1)
+    task._execute_and_sense(plan, "transfer", record, sense_after_s=0.45)
+    assert io.looks == [("source", pytest.approx(10.53))]  # not 10.45: from the start
+    assert task.start_lags_s == [pytest.approx(0.08)]
+    assert task.motion_intervals == [(10.0, pytest.approx(11.28), "transfer")]
