@@ -204,7 +204,8 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
         if image_s is not None and image_s < requested_s - 1e-6)
     # (requested, frame, result, answered, frame wait, queue, latency): in --out's runs.json
     result["detections"] = report.get("detections", [])
-    # per transfer, sim s from its sending to the driver's start (its look is timed from that)
+    # per transfer, sim s from the task's start call to the driver's start (the look is timed
+    # from the latter)
     result["start_lags_s"] = report.get("start_lags_s", [])
     return result
 

@@ -99,8 +99,9 @@ def pick_outcomes(runs: list[dict], top: int = 12) -> dict:
 
 
 def lag_summary(runs: list[dict]) -> dict:
-    """Sim seconds from a transfer's sending to its start as the joint states show it (the
-    look during the transfer is timed from that start): median, 95th percentile, largest."""
+    """Sim seconds from the task's start of a transfer (settling onto its first point, then
+    sending) to the driver's start as the joint states show it (the look during the transfer
+    is timed from that start): median, 95th percentile, largest."""
     lags = sorted(lag for run in runs for lag in run.get("start_lags_s", []))
     if not lags:
         return {}

@@ -245,8 +245,9 @@ class BinTransferProgram:
         self.stir_records: list[PickRecord] = []  # recovery pushes through the clutter
         self.start_s = 0.0  # sim time the run began
         self.motion_intervals: list[tuple[float, float, str]] = []
-        # Per transfer: sim time from its sending to the driver's start, as the joint states
-        # show it (the look during the transfer is timed from that start)
+        # Per transfer: sim time from the start call (settling onto its first point, sending)
+        # to the driver's start, as the joint states show it: the look during the transfer is
+        # timed from that start, and was, before, from the call
         self.start_lags_s: list[float] = []
         self.sensing_intervals: list[tuple[float, float]] = []
         # Per detection read: (request's sim time, sim time of the frame used or None, result,
@@ -1076,9 +1077,9 @@ class BinTransferProgram:
         """Run ``plan``; ``sense_after_s`` into it, ask the source camera for a look."""
         started = self.io.now_s()
         self.io.start(plan)
-        # Timed from where the joint states show the driver began it, not from the sending:
+        # Timed from where the joint states show the driver began it, not from the call:
         # the driver starts a plan on receipt, and the transport's delay is more sim time the
-        # faster the simulator runs. Timed from the sending, at the top real-time factor looks
+        # faster the simulator runs. Timed from the call, at the top real-time factor looks
         # saw the held object still over the bin, and the next pick was made on it.
         began_s = self.io.wait_started(plan)
         self.start_lags_s.append(began_s - started)
