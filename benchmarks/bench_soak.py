@@ -26,6 +26,8 @@ import os
 import platform
 import time
 
+import numpy as np
+
 from benchmarks.bench_cell import (
     BenchError,
     CellClient,
@@ -102,11 +104,12 @@ def lag_summary(runs: list[dict]) -> dict:
     """Sim seconds from the task's start of a transfer (settling onto its first point, then
     sending) to the driver's start as the joint states show it (the look during the transfer
     is timed from that start): median, 95th percentile, largest."""
-    lags = sorted(lag for run in runs for lag in run.get("start_lags_s", []))
+    lags = [lag for run in runs for lag in run.get("start_lags_s", [])]
     if not lags:
         return {}
-    return {"transfers": len(lags), "median": lags[len(lags) // 2],
-            "p95": lags[min(len(lags) - 1, int(0.95 * len(lags)))], "max": lags[-1]}
+    median, p95 = np.percentile(lags, [50, 95], method="higher")  # values that occurred
+    return {"transfers": len(lags), "median": float(median), "p95": float(p95),
+            "max": float(max(lags))}
 
 
 def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],

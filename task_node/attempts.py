@@ -88,9 +88,3 @@ class AttemptCounts:
 
     def __len__(self) -> int:
         return len(self._entries)
-
-    def __repr__(self) -> str:
-        return "AttemptCounts({})".format(", ".join(
-            f"{e.name or '?'} at {np.round(e.xyz_world, 3).tolist()}: {e.failures}"
-            f"{' (put off)' if e.deferred else ''}"
-            for e in self._entries))
