@@ -121,10 +121,11 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
     growth = memory_growth(baseline_kb, final_kb) if baseline_kb and final_kb else {}
     success_rate = (attempts - failed) / attempts if attempts else None
     outcomes = pick_outcomes(runs)
-    # Of the attempts the arm went down for: a descend the planner refused (the arm does not
-    # move, and the next pick is chosen) is a failed attempt above, as issue 6 is read here,
-    # and left out of this one, which is what a pick rate on a real cell counts.
-    refused = outcomes["by_result"].get("plan_failed", 0)
+    # Of the attempts the arm went down for: a descend the planner refused or the driver
+    # did not run (the arm does not move, and the next pick is chosen) is a failed attempt
+    # above, as issue 6 is read here, and left out of this one, which is what a pick rate on
+    # a real cell counts.
+    refused = sum(outcomes["by_result"].get(result, 0) for result in ("plan_failed", "not_run"))
     descended = attempts - refused
     return {
         "scenes": len(runs),

@@ -85,6 +85,9 @@ ALREADY_THERE_RAD = 1e-3  # a start this close to above_source needs no move the
 FRAME_WAIT_S = 1.0  # longest wait at the start for the source camera's frame [s]
 VIEW_SAMPLES = 40  # points of a transfer checked for the source camera's view
 VIEW_MARGIN_S = 0.05  # after the last sample in view: the arm lags its trajectory a little [s]
+# A move into contact whose tool went less than this from where it stood was not run (the
+# driver refused its start); no such move starts closer than this to what it stops on [m].
+NOT_RUN_M = 0.003
 POSTURE_RAD = 0.003  # a move planned to end this close to a named configuration ends on it
 # (a lift along the line it came down ends within 0.0005 rad; the driver allows 0.01)
 PUT_BACK_SPEED = 0.3  # of the joint limits: lowering an object nobody measured into contact
@@ -126,6 +129,11 @@ class TaskFailed(CellError):
 class ExecutionFailed(TaskFailed):
     """A trajectory did not reach its goal in time (MoveIt's 1.1 x duration + 0.5 s): the
     driver refused it, or something stopped the arm."""
+
+
+class MoveNotRun(ExecutionFailed):
+    """A move into contact the driver did not run, planned again from where the arm stood as
+    often as ``motion_retries`` allows: the arm is where it was before it."""
 
 
 @dataclass(frozen=True)
@@ -216,7 +224,7 @@ class PickRecord:
     object_name: str = ""
     started_s: float = 0.0
     ended_s: float = 0.0
-    result: str = ""  # transferred, no_seal, dropped, plan_failed
+    result: str = ""  # transferred, no_seal, dropped, plan_failed, not_run
     phases: list = field(default_factory=list)  # (phase, start_s, end_s)
     waits: list = field(default_factory=list)  # (for what, start_s, end_s)
     ideal_s: float = 0.0  # sum of the planner's time-optimal durations of its motions
@@ -338,7 +346,32 @@ class BinTransferProgram:
         """A move that may end on something (the cup on an object, a held object on a pile):
         where the arm comes to rest is its end. Pressed on something that gives way, it may not
         come to rest by the deadline; then where it is, once settled, is the contact.
-        ``meanwhile()`` runs once the move is under way."""
+        ``meanwhile()`` runs once the move is under way.
+
+        A move the driver did not run (its start refused: the arm stands where it stood)
+        stopped on nothing. It is planned again from where the arm rests, up to
+        ``motion_retries`` times, and ``MoveNotRun`` is raised after that. Taken for a contact,
+        a refused descend was grasped 0.26-0.44 m above its pick, 22 times in the 1000-pick
+        soak at cd34cfe, and the lift planned from there started the next refusal."""
+        from_xyz = self.io.tool_pose(self.io.current_q())[:3, 3]
+        for attempt in range(self.settings.motion_retries + 1):
+            at_q = self._run_into_contact(plan, label, record, meanwhile)
+            if not self._not_run(plan, from_xyz, at_q):
+                return at_q
+            meanwhile = None  # it ran once: what it does is under way
+            reason = "its start was refused"
+            if attempt < self.settings.motion_retries and getattr(plan, "request", ()):
+                again = self._wait_plan(self._ask_again_from_rest(plan), record, label)
+                if not again.failed:
+                    plan = again
+                    continue
+                reason = f"it could not be planned again from where the arm stood: " \
+                    f"{again.reason}"
+            raise MoveNotRun(f"the driver did not run the {label} ({reason}, "
+                             f"{attempt + 1} times)")
+        raise AssertionError("unreachable")
+
+    def _run_into_contact(self, plan, label: str, record: PickRecord, meanwhile) -> np.ndarray:
         try:
             if meanwhile is None:
                 return self._execute(plan, label, record, contact=True)
@@ -354,6 +387,24 @@ class BinTransferProgram:
         except ExecutionFailed:
             self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
             return self.io.current_q()
+
+    def _not_run(self, plan, from_xyz: np.ndarray, at_q: np.ndarray) -> bool:
+        """``plan``, which goes farther than NOT_RUN_M, left the tool within NOT_RUN_M of
+        ``from_xyz``, where it stood when it was sent."""
+        final_q = getattr(plan, "final_q", None)
+        if final_q is None:
+            return False
+        tool = self.io.tool_pose
+        return float(np.linalg.norm(tool(final_q)[:3, 3] - from_xyz)) > NOT_RUN_M and \
+            float(np.linalg.norm(tool(at_q)[:3, 3] - from_xyz)) < NOT_RUN_M
+
+    def _ask_again_from_rest(self, plan) -> str:
+        """``plan``'s request (its goal and options) asked for again from where the arm rests."""
+        self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
+        kind, goal = plan.request
+        if kind == "joint":
+            return self.io.plan_joint(self.io.current_q(), goal, plan.options)
+        return self.io.plan_cartesian(self.io.current_q(), goal, plan.options)
 
     def _execute_replanning(self, plan, replan, label: str, record: PickRecord):
         """Run ``plan`` (None: plan it now). A move the driver refused, or that did not end
@@ -379,13 +430,19 @@ class BinTransferProgram:
                     raise
                 plan = None
 
-    def _retreat(self, lift, lift_path, record: PickRecord) -> None:
-        """Out of the bin without a seal, along the lift (the suction is off). Like the lift, a
-        retreat the driver refused or that did not end in time is planned again from where the
-        arm rests: a cup stopped 0.039 rad (joint 4) short of the contact the lift was planned
-        from, the driver refused that start, and the run failed (soak, seed 1009)."""
-        self._execute_replanning(lift, lambda: self.io.plan_cartesian(
+    def _retreat(self, lift, lift_path, above_source, record: PickRecord) -> None:
+        """Out of the bin without a seal, along the lift (the suction is off), and onto
+        above_source, which the next descend is planned from. Like the lift, a retreat the
+        driver refused, that did not end in time or that could not be planned with the held
+        body is planned again from where the arm rests: a cup stopped 0.039 rad (joint 4)
+        short of the contact the lift was planned from, the driver refused that start, and the
+        run failed (soak, seed 1009). A retreat ends at the lift's end in the posture its
+        straight line leaves the redundant arm in (or higher, a raised lift): without the move
+        onto above_source, the driver refused the next descend's start (0.010-0.185 rad, 25
+        times in the 1000-pick soak at cd34cfe)."""
+        retreated = self._execute_replanning(lift, lambda: self.io.plan_cartesian(
             self.io.current_q(), lift_path, "start=planned"), "retreat", record)
+        self._onto(above_source, retreated, "start=planned", "retreat", record)
 
     def _onto(self, named_q, ran, options: str, label: str, record: PickRecord) -> None:
         """After ``ran``, a straight tool line to the pose of the named configuration
@@ -586,8 +643,18 @@ class BinTransferProgram:
                 self._while_descending, choose, lifts, lift_path, pace,
                 io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s) \
                 if settings.mode == "async" else None
-            at_contact = self._execute_into_contact(descend, "descend", record,
-                                                    meanwhile=meanwhile)
+            try:
+                at_contact = self._execute_into_contact(descend, "descend", record,
+                                                        meanwhile=meanwhile)
+            except MoveNotRun as error:  # the arm stands where it stood: nothing to grasp
+                io.set_suction(False)
+                record.result = "not_run"
+                record.note = f"descend: {error}"
+                self.failed_attempts += 1
+                attempts_by_object.add(pick["pose"], _name(record))
+                self._close(record)
+                detection_key = self._sense(io.now_s())
+                continue
             if not chosen:  # the move failed before it was under way
                 choose()
             spot = chosen[0]
@@ -630,8 +697,7 @@ class BinTransferProgram:
             if not sealed:
                 self._enter(Phase.RETREAT, record)
                 io.set_suction(False)
-                if not lift.failed:
-                    self._retreat(lift, lift_path, record)
+                self._retreat(lift, lift_path, above_source, record)
                 record.result = "no_seal"
                 self.failed_attempts += 1
                 attempts_by_object.add(pick["pose"], _name(record))
@@ -709,7 +775,11 @@ class BinTransferProgram:
                 # Into contact: the pile in the target bin may stand higher than the rim (the
                 # planner does not know it); where it stops the object, the object is placed,
                 # and the rise is planned from where the arm rests once it has let go.
-                at_place = self._execute_into_contact(place, "place", record)
+                try:
+                    at_place = self._execute_into_contact(place, "place", record)
+                except MoveNotRun as error:  # let go over the slot, where the arm stands
+                    record.add_note(f"{error}: let go over the slot")
+                    at_place = io.current_q()
                 if float(np.max(np.abs(at_place - place.final_q))) > CONTACT_REPLAN_RAD:
                     raise_key = None
             ahead = self._look_ahead_async(ahead, *look)
@@ -845,10 +915,18 @@ class BinTransferProgram:
                 "stir")
             if not plan.failed:
                 break
+        not_run = None
         if not plan.failed:
-            self._execute_into_contact(plan, "stir", record)
+            try:
+                self._execute_into_contact(plan, "stir", record)
+            except MoveNotRun as error:
+                not_run = error
+        if not plan.failed and not_run is None:
             self._execute_replanning(None, lambda: io.plan_joint(
                 io.current_q(), above_source, "start=planned"), "to source", record)
+        elif not_run is not None:
+            record.result = "stir_failed"
+            record.note = str(not_run)
         else:
             record.result = "stir_failed"
             record.note = f"no push could be planned: {plan.reason}"
@@ -921,12 +999,17 @@ class BinTransferProgram:
         low[2, 3] = settings.target_rim_z_m + settings.place_clearance_m
         lower = self._wait_plan(io.plan_cartesian(
             above_source, [low], f"start=planned;speed={PUT_BACK_SPEED}"), record, "put back")
-        if not lower.failed:
-            self._execute_into_contact(lower, "put back", record)
+        lowered = not lower.failed
+        if lowered:
+            try:
+                self._execute_into_contact(lower, "put back", record)
+            except MoveNotRun as error:  # let go over the source bin, where the arm stands
+                record.add_note(f"{error}: let go over the source bin")
+                lowered = False
         io.set_suction(False)
         io.wait_vacuum(False, settings.release_wait_s)
         self.put_back_at_start = "carried over the source bin and lowered onto the pile there"
-        if not lower.failed:
+        if lowered:
             self._execute_replanning(None, lambda: io.plan_joint(
                 io.current_q(), above_source, "start=planned"), "rise", record)
 

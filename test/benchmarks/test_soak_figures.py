@@ -46,13 +46,14 @@ def test_growth_and_targets():
     assert good["success_rate"] == pytest.approx(0.99) and all(good["targets"].values())
     assert good["descends_refused"] == 0 and good["success_rate_of_descends"] == \
         pytest.approx(0.99)
-    refused = dict(run, attempts=10, failed_attempts=2,
-                   picks=[{"result": "transferred"}] * 8 + [{"result": "plan_failed"},
+    refused = dict(run, attempts=10, failed_attempts=3,
+                   picks=[{"result": "transferred"}] * 7 + [{"result": "plan_failed"},
+                                                              {"result": "not_run"},
                                                               {"result": "no_seal"}])
     figures = soak_figures([refused], {"a": 100}, {"a": 100}, [])
-    assert figures["success_rate"] == pytest.approx(0.8)  # the target's figure counts both
-    assert figures["descends_refused"] == 1
-    assert figures["success_rate_of_descends"] == pytest.approx(8 / 9)
+    assert figures["success_rate"] == pytest.approx(0.7)  # the target's figure counts all
+    assert figures["descends_refused"] == 2  # by the planner, and not run by the driver
+    assert figures["success_rate_of_descends"] == pytest.approx(7 / 8)
     bad = soak_figures([run, dict(run, failed_attempts=5, stop_reason="failed: no lift")],
                        {"a": 100}, {"a": 111}, ["planner_node"])
     assert bad["unrecovered_faults"] == 2 and not any(bad["targets"].values())

@@ -100,8 +100,120 @@ def test_a_retreat_without_a_seal_that_fails_is_planned_again_from_where_the_arm
 
     io = RetreatIo({"lift": ["refused"], "replan1": ["ok"]})
     record = type("R", (), {"waits": [], "ideal_s": 0.0})()
-    program(io)._retreat(FakePlan("lift"), ["up"], record)
+    program(io)._retreat(FakePlan("lift"), ["up"], np.zeros(7), record)
     assert io.executed == ["lift:refused", "replan1:ok"] and io.rests == 1
+
+
+def test_a_retreat_that_ends_in_another_posture_is_followed_by_a_move_onto_above_source():
+    """The next descend is planned from above_source: a retreat that ends off it (the posture
+    its straight line leaves the arm in, or a raised lift's end) is followed by a joint move
+    onto it, and one that ends on it is not."""
+    class RetreatIo(FakeIo):
+        def __init__(self, outcomes):
+            super().__init__(outcomes)
+            self.goals = []
+
+        def current_q(self):
+            return np.zeros(7)
+
+        def plan_joint(self, start, goal, options):
+            self.goals.append((np.asarray(goal), options))
+            return self.replan()
+
+    above_source = np.full(7, 0.3)
+    record = type("R", (), {"waits": [], "ideal_s": 0.0})()
+    io = RetreatIo({"lift": ["ok"], "replan1": ["ok"]})
+    lift = FakePlan("lift")
+    lift.final_q = above_source + np.array([0, 0, 0.02, -0.01, 0, 0.015, 0])
+    program(io)._retreat(lift, ["up"], above_source, record)
+    assert io.executed == ["lift:ok", "replan1:ok"]
+    assert len(io.goals) == 1 and np.array_equal(io.goals[0][0], above_source)
+    assert io.goals[0][1] == "start=planned"
+    io = RetreatIo({"lift": ["ok"]})
+    lift.final_q = above_source + 0.0005  # a lift along the line it came down
+    program(io)._retreat(lift, ["up"], above_source, record)
+    assert io.executed == ["lift:ok"] and io.goals == []
+
+
+class ContactIo(FakeIo):
+    """Moves into contact; configurations are tool positions (x, y, z). The driver does not
+    run the first ``not_run`` moves it is sent (the arm stays where it is); the others end at
+    ``stop_at`` (an object in the way) or at the plan's end."""
+
+    def __init__(self, not_run: int, stop_at=None):
+        super().__init__({})
+        self.q = np.array([0.5, -0.4, 0.45])
+        self.not_run, self.stop_at = not_run, stop_at
+        self.asked: list = []
+
+    def tool_pose(self, q):
+        pose = np.eye(4)
+        pose[:3, 3] = np.asarray(q, dtype=float)[:3]
+        return pose
+
+    def current_q(self):
+        return self.q.copy()
+
+    def execute(self, plan, contact=False):
+        assert contact
+        self.executed.append(plan.name)
+        if self.not_run > 0:
+            self.not_run -= 1
+        else:
+            self.q = np.array(plan.final_q if self.stop_at is None else self.stop_at)
+        return self.current_q()
+
+    def plan_cartesian(self, start, poses, options):
+        self.asked.append((np.array(start), poses, options))
+        return self.replan()
+
+    def wait_plan(self, key, timeout_s):
+        plan = FakePlan(key)
+        plan.final_q = np.array([0.5, -0.4, 0.12])
+        plan.request, plan.options = ("cartesian", ["pre", "contact"]), "start=planned"
+        return plan
+
+
+def descend_plan():
+    plan = FakePlan("descend")
+    plan.final_q = np.array([0.5, -0.4, 0.12])
+    plan.request, plan.options = ("cartesian", ["pre", "contact"]), "start=planned;blend_m=0.02"
+    return plan
+
+
+def test_a_descend_the_driver_did_not_run_is_planned_again_from_where_the_arm_rests():
+    """Refused, the arm stands where it stood: that is no contact (taken for one, the cup was
+    grasped 0.3 m above its pick). The same request is asked for again from where the arm
+    rests, and the move that then runs ends on the object."""
+    from task_node.program import PickRecord
+
+    io = ContactIo(not_run=1, stop_at=[0.5, -0.4, 0.13])
+    at = program(io)._execute_into_contact(descend_plan(), "descend", PickRecord(1))
+    assert io.executed == ["descend", "replan1"]
+    assert len(io.asked) == 1
+    start, poses, options = io.asked[0]
+    assert np.array_equal(start, [0.5, -0.4, 0.45])
+    assert poses == ["pre", "contact"] and options == "start=planned;blend_m=0.02"
+    assert at == pytest.approx([0.5, -0.4, 0.13])  # stopped on the object, 1 cm short
+
+
+def test_a_move_into_contact_that_ran_is_never_planned_again():
+    from task_node.program import PickRecord
+
+    for stop_z in (0.446, 0.40, 0.12):  # 4 mm down, 5 cm down, at its end
+        io = ContactIo(not_run=0, stop_at=[0.5, -0.4, stop_z])
+        at = program(io)._execute_into_contact(descend_plan(), "descend", PickRecord(1))
+        assert io.executed == ["descend"] and io.asked == []
+        assert at == pytest.approx([0.5, -0.4, stop_z])
+
+
+def test_a_descend_the_driver_never_runs_is_raised_after_the_retries():
+    from task_node.program import MoveNotRun, PickRecord
+
+    io = ContactIo(not_run=10)
+    with pytest.raises(MoveNotRun, match="did not run the descend .*3 times"):
+        program(io)._execute_into_contact(descend_plan(), "descend", PickRecord(1))
+    assert io.executed == ["descend", "replan1", "replan2"]  # motion_retries=2
 
 
 def test_a_plan_refused_by_the_planner_is_asked_for_again_from_rest():
