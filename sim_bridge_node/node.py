@@ -45,6 +45,7 @@ from sim_bridge_node.bridge import SimBridge
 from sim_bridge_node.camera_faults import CameraFaults, CameraFaultSettings
 from sim_bridge_node.config import PARAMETERS, SimBridgeConfig
 from sim_bridge_node.ground_truth import location_counts
+from sim_bridge_node.suction import seal_miss_text
 from sim_bridge_node.world_state import WorldStateError, load_state, save_state
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -383,6 +384,9 @@ class SimBridgeNode(Node):
                 f"{hold.peak_load_n / force_n:.0%} of the holding force; held "
                 f"{np.hypot(*hold.centre_in_tool_m[:2]):.3f} m off its centre of mass, "
                 f"{hold.centre_in_tool_m[2]:.3f} m below the lip")
+        missed, suction.miss_log[:] = list(suction.miss_log), []
+        for miss in missed:
+            self.get_logger().info(seal_miss_text(miss, drops, suction.tool))
 
     def _say_lost(self, index: int, model_name: str, before: str) -> None:
         """Evaluation only: where an object fell out, and how fast, next to the tool."""

@@ -69,6 +69,32 @@ class SealProbe:
 
     body_id: int | None
     rim_fraction: float
+    rays_on_body: int = 0  # lip rays that hit that body
+    tilt_deg: float = 0.0  # the plane through their hits, from square to the cup axis [deg]
+    off_plane_m: float = 0.0  # the farthest of those hits from that plane [m]
+
+
+@dataclass(frozen=True)
+class SealMiss:
+    """For evaluation: the suction was on, and went off again, without a seal. ``best`` is
+    the probe that came nearest one meanwhile (most of the lip qualified, then most rays on
+    one object), ``tool_xyz_world`` where the lip centre was then."""
+
+    since_s: float
+    until_s: float
+    best: SealProbe
+    object_index: int | None
+    tool_xyz_world: tuple[float, float, float]
+
+
+def lip_plane(points_world: np.ndarray, axis: np.ndarray) -> tuple[float, float]:
+    """The plane through the lip rays' hits: its tilt from square to ``axis`` [deg], and the
+    farthest hit from it [m]."""
+    centred = points_world - points_world.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    normal = vt[2]
+    tilt_deg = float(np.degrees(np.arccos(np.clip(abs(float(normal @ axis)), 0.0, 1.0))))
+    return tilt_deg, float(np.max(np.abs(centred @ normal)))
 
 
 def lip_contact_fraction(points_world: np.ndarray, axis: np.ndarray, ray_count: int,
@@ -78,14 +104,33 @@ def lip_contact_fraction(points_world: np.ndarray, axis: np.ndarray, ray_count: 
     to ``axis`` or a point lies more than ``conformance_m`` off that plane."""
     if len(points_world) < 3:
         return 0.0
-    centred = points_world - points_world.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    normal = vt[2]
-    if abs(float(normal @ axis)) < np.cos(np.radians(max_tilt_deg)):
-        return 0.0
-    if float(np.max(np.abs(centred @ normal))) > conformance_m:
+    tilt_deg, off_plane_m = lip_plane(points_world, axis)
+    if tilt_deg > max_tilt_deg or off_plane_m > conformance_m:
         return 0.0
     return len(points_world) / ray_count
+
+
+def seal_miss_text(miss: SealMiss, drops, tool: SuctionCupDescription) -> str:
+    """Why the cup found no seal while the suction was on, in words (the log's line)."""
+    best = miss.best
+    where = np.round(miss.tool_xyz_world, 3).tolist()
+    head = f"suction on from sim {miss.since_s:.2f} to {miss.until_s:.2f} s without a seal"
+    if best.body_id is None or miss.object_index is None:
+        return f"{head}: no lip ray reached an object"
+    name = drops[miss.object_index].model_name if miss.object_index < len(drops) else "?"
+    if best.rays_on_body < 3:
+        why = "too few to lay a plane through"
+    elif best.tilt_deg > tool.seal_max_tilt_deg:
+        why = f"their surface tilted {best.tilt_deg:.1f} deg from square to the cup (the lip " \
+            f"seals within {tool.seal_max_tilt_deg:.0f})"
+    elif best.off_plane_m > tool.compliance_m / 2:
+        why = f"a hit {1000 * best.off_plane_m:.1f} mm off their plane (the lip follows " \
+            f"{500 * tool.compliance_m:.1f}: an edge or a step)"
+    else:
+        why = f"on a surface it seals on, {best.rim_fraction:.0%} of the lip (a seal needs " \
+            f"{tool.seal_rim_fraction:.0%})"
+    return f"{head}: at best {best.rays_on_body} of {RAY_COUNT} lip rays on object " \
+        f"{miss.object_index} ({name}), {why}; the lip centre then at {where} m"
 
 
 class SuctionGripper:
@@ -101,6 +146,11 @@ class SuctionGripper:
         self.last_hold_end: HoldEnd | None = None
         self.last_load_n = 0.0
         self.hold_log: list[HoldRecord] = []  # holds ended since the owner last took them
+        self.miss_log: list[SealMiss] = []  # suction on and off without a seal, likewise
+        self._now_s = 0.0
+        self._on_since_s: float | None = None  # suction on, no seal yet since it went on
+        self._best_probe: SealProbe | None = None
+        self._best_tool_xyz = (0.0, 0.0, 0.0)
         self._constraint: int | None = None
         self._held_mass_kg = 0.0
         self._held_since_s = 0.0
@@ -120,6 +170,14 @@ class SuctionGripper:
         return self.held_body is not None
 
     def set_suction(self, on: bool) -> None:
+        if on and not self.suction_on:
+            self._on_since_s, self._best_probe = self._now_s, None
+        if not on and self.suction_on and self._on_since_s is not None:
+            best = self._best_probe or SealProbe(None, 0.0)
+            index = None if best.body_id is None else self.world.object_index(best.body_id)
+            self.miss_log.append(SealMiss(self._on_since_s, self._now_s, best, index,
+                                          self._best_tool_xyz))
+            self._on_since_s = None
         self.suction_on = on
         if not on:
             self._slipped_body = None
@@ -143,11 +201,14 @@ class SuctionGripper:
             return SealProbe(None, 0.0)
         body = max(set(bodies), key=bodies.count)
         points = np.array([h[3] for h in hits if h[0] == body])
+        tilt_deg, off_plane_m = lip_plane(points, axis) if len(points) >= 3 else (0.0, 0.0)
         return SealProbe(body, lip_contact_fraction(
-            points, axis, RAY_COUNT, self.tool.seal_max_tilt_deg, self.tool.compliance_m / 2))
+            points, axis, RAY_COUNT, self.tool.seal_max_tilt_deg, self.tool.compliance_m / 2),
+            len(points), tilt_deg, off_plane_m)
 
     def update(self, now_s: float, dt_s: float) -> HoldEnd | None:
         """Advance one physics step; returns how a hold ended during it, if one did."""
+        self._now_s = now_s
         if not self.suction_on:
             return None
         if self.held_body is None:
@@ -155,6 +216,13 @@ class SuctionGripper:
             if probe.body_id is not None and probe.body_id != self._slipped_body and \
                     probe.rim_fraction >= self.tool.seal_rim_fraction:
                 self._attach(probe.body_id, now_s)
+                self._on_since_s = None  # sealed: no miss to say
+            elif self._on_since_s is not None and (
+                    self._best_probe is None or (probe.rim_fraction, probe.rays_on_body) >
+                    (self._best_probe.rim_fraction, self._best_probe.rays_on_body)):
+                self._best_probe = probe
+                self._best_tool_xyz = tuple(
+                    float(v) for v in self.world.tool_pose_world()[:3, 3])
             return None
         load = self._load_n(dt_s)
         self.last_load_n = load

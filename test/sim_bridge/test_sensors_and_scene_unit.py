@@ -78,3 +78,92 @@ def test_lip_seals_on_a_cans_side_but_not_on_a_steep_face_or_a_step():
     assert lip_contact_fraction(step, axis, 16, 15.0, 0.004) == 0.0
     half = can_side[can_side[:, 0] > 0]  # half the rays found nothing
     assert lip_contact_fraction(half, axis, 16, 15.0, 0.004) == pytest.approx(0.5, abs=0.07)
+
+
+class _RayWorld:
+    """A world for the suction cup alone: the cup points down at the origin, and each ray
+    around its lip hits object body 7 where ``surface_z(x, y)`` says (NaN: no hit)."""
+
+    def __init__(self, surface_z):
+        self.surface_z = surface_z
+        self.client = self
+
+    def tool_pose_world(self):
+        pose = np.eye(4)
+        pose[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool z down
+        return pose
+
+    def object_index(self, body):
+        return 3 if body == 7 else None
+
+    def rayTestBatch(self, starts, ends):  # noqa: N802 (pybullet's name)
+        hits = []
+        for start in starts:
+            z = float(self.surface_z(start[0], start[1]))
+            hits.append((-1, -1, 1.0, (0, 0, 0), (0, 0, 1)) if np.isnan(z) else
+                        (7, -1, 0.5, (start[0], start[1], z), (0, 0, 1)))
+        return hits
+
+
+@pytest.mark.parametrize("surface_z, why", [
+    (lambda x, y: np.tan(np.radians(25)) * x, "tilted 25.0 deg"),
+    (lambda x, y: 0.0 if x > -0.005 else np.nan, "of the lip (a seal needs 85%)"),
+    (lambda x, y: -0.010 if x > 0 and abs(y) < 1e-9 else 0.0, "off their plane"),  # a spike
+])
+def test_suction_on_and_off_without_a_seal_says_what_the_lip_found(cell, surface_z, why):
+    from types import SimpleNamespace
+
+    from sim_bridge_node.suction import RAY_COUNT, SuctionGripper, seal_miss_text
+
+    tool = cell.arm.end_effector
+    gripper = SuctionGripper(_RayWorld(surface_z), tool, np.random.default_rng(0))
+    gripper.update(10.0, 1 / 240)  # before the suction is on: no probe, no miss
+    gripper.set_suction(True)
+    for step in range(5):
+        gripper.update(10.0 + step / 240, 1 / 240)
+    assert not gripper.vacuum
+    gripper.set_suction(False)
+    assert len(gripper.miss_log) == 1
+    miss = gripper.miss_log[0]
+    assert miss.object_index == 3 and miss.since_s == pytest.approx(10.0)
+    assert miss.until_s == pytest.approx(10.0 + 4 / 240)
+    drops = [SimpleNamespace(model_name=n) for n in ("cube", "cube", "jar", "tea_box")]
+    text = seal_miss_text(miss, drops, tool)
+    assert "object 3 (tea_box)" in text and why in text, text
+    assert f"of {RAY_COUNT} lip rays" in text
+    gripper.set_suction(False)  # off again: nothing more
+    assert len(gripper.miss_log) == 1
+
+
+def test_a_suction_period_that_sealed_is_no_miss(cell):
+    from sim_bridge_node.suction import SuctionGripper
+
+    class SealWorld(_RayWorld):
+        arm = type("Arm", (), {"body_id": 1, "tool_link_index": 8})()
+
+        def getBasePositionAndOrientation(self, body):  # noqa: N802
+            return (0.0, 0.0, -0.03), (0.0, 0.0, 0.0, 1.0)
+
+        def createConstraint(self, *args):  # noqa: N802
+            return 11
+
+        def changeConstraint(self, *args, **kwargs):  # noqa: N802
+            pass
+
+        def removeConstraint(self, constraint):  # noqa: N802
+            pass
+
+        def getDynamicsInfo(self, body, link):  # noqa: N802
+            return (0.1,)
+
+        def getBaseVelocity(self, body):  # noqa: N802
+            return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+
+    gripper = SuctionGripper(SealWorld(lambda x, y: 0.0), cell.arm.end_effector,
+                             np.random.default_rng(0))
+    gripper.set_suction(True)
+    gripper.update(5.0, 1 / 240)
+    assert gripper.vacuum
+    gripper.update(5.0 + 1 / 240, 1 / 240)
+    gripper.set_suction(False)
+    assert gripper.miss_log == [] and len(gripper.hold_log) == 1
