@@ -159,6 +159,9 @@ def test_a_suction_period_that_sealed_is_no_miss(cell):
         def getBaseVelocity(self, body):  # noqa: N802
             return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
 
+        def getContactPoints(self, bodyA):  # noqa: N802, N803
+            return []
+
     gripper = SuctionGripper(SealWorld(lambda x, y: 0.0), cell.arm.end_effector,
                              np.random.default_rng(0))
     gripper.set_suction(True)
@@ -167,3 +170,111 @@ def test_a_suction_period_that_sealed_is_no_miss(cell):
     gripper.update(5.0 + 1 / 240, 1 / 240)
     gripper.set_suction(False)
     assert gripper.miss_log == [] and len(gripper.hold_log) == 1
+
+
+class _CupWorld:
+    """Real physics for the cup alone: a cup on a vertical slide (its z axis down) over a
+    0.6 kg box on the floor; ``move_cup`` drives the slide."""
+
+    def __init__(self):
+        import pybullet
+        from pybullet_utils import bullet_client
+
+        self.client = client = bullet_client.BulletClient(pybullet.DIRECT)
+        client.setGravity(0.0, 0.0, -9.81)
+        client.setTimeStep(1 / 240)
+        self.floor = client.createMultiBody(0, client.createCollisionShape(
+            pybullet.GEOM_BOX, halfExtents=[1, 1, 0.01]), basePosition=[0, 0, -0.01])
+        self.box = client.createMultiBody(0.6, client.createCollisionShape(
+            pybullet.GEOM_BOX, halfExtents=[0.125, 0.075, 0.05]), basePosition=[0, 0, 0.05])
+        cup = client.createMultiBody(
+            baseMass=0, baseCollisionShapeIndex=-1, basePosition=[0, 0, 0.1],
+            linkMasses=[1.0], linkCollisionShapeIndices=[-1], linkVisualShapeIndices=[-1],
+            linkPositions=[[0, 0, 0]], linkOrientations=[[1, 0, 0, 0]],
+            linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
+            linkParentIndices=[0], linkJointTypes=[pybullet.JOINT_PRISMATIC],
+            linkJointAxis=[[0, 0, -1]])  # in the cup's axes: up in the world
+        self.arm = type("Arm", (), {"body_id": cup, "tool_link_index": 0})()
+        self.pybullet = pybullet
+
+    def tool_pose_world(self):
+        state = self.client.getLinkState(self.arm.body_id, 0, computeForwardKinematics=True)
+        pose = np.eye(4)
+        pose[:3, :3] = np.array(self.client.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        pose[:3, 3] = state[4]
+        return pose
+
+    def object_index(self, body):
+        return 0 if body == self.box else None
+
+    def pin(self):
+        """A fixed bar across the box's far end, 5 mm over its top: the box cannot rise."""
+        self.client.createMultiBody(0, self.client.createCollisionShape(
+            self.pybullet.GEOM_BOX, halfExtents=[0.02, 0.1, 0.01]), basePosition=[0.1, 0, 0.115])
+
+    def move_cup(self, z_m, gripper, steps, speed_m_s=1.0):
+        for step in range(steps):
+            self.client.setJointMotorControl2(self.arm.body_id, 0,
+                                              self.pybullet.POSITION_CONTROL,
+                                              targetPosition=z_m - 0.1, force=200,
+                                              maxVelocity=speed_m_s)
+            self.client.stepSimulation()
+            ended = gripper.update(step / 240, 1 / 240)
+            if ended is not None:
+                return ended
+        return None
+
+
+def test_a_seal_pressed_onto_a_supported_object_holds_and_tears_off_once_it_carries_it(cell):
+    """A cup that can hold 3 N, on a 0.6 kg box (5.9 N): pressed onto it where it rests on the
+    floor, the seal forms and holds (the floor carries the box); lifted, the cup carries the
+    box and the seal tears off. Counted from the box's acceleration alone, the hold tore off
+    at the press."""
+    import dataclasses
+
+    from sim_bridge_node.suction import HoldEnd, SuctionGripper
+
+    world = _CupWorld()
+    try:
+        tool = dataclasses.replace(cell.arm.end_effector, max_holding_force_n=3.0)
+        gripper = SuctionGripper(world, tool, np.random.default_rng(0))
+        assert world.move_cup(0.103, gripper, 120) is None  # above the box's top
+        gripper.set_suction(True)
+        assert world.move_cup(0.096, gripper, 240) is None  # 4 mm into it: a press
+        assert gripper.vacuum
+        assert world.move_cup(0.096, gripper, 240) is None and gripper.vacuum  # held
+        assert world.move_cup(0.3, gripper, 480) is HoldEnd.OVERLOAD  # lifted: torn off
+        assert not gripper.vacuum and gripper.hold_log[-1].end is HoldEnd.OVERLOAD
+        assert gripper.hold_log[-1].peak_load_n > 3.0
+    finally:
+        world.client.disconnect()
+
+
+@pytest.mark.parametrize("pinned", [False, True])
+def test_a_slow_lift_holds_a_free_object_and_tears_off_a_pinned_one(cell, pinned):
+    """A cup that holds 8 N lifts the 0.6 kg box (5.9 N) slowly. Free, it holds. Pinned under
+    a bar, the box hardly accelerates, but the cup pulls on it as hard as the hold constraint
+    does, and the seal tears off (counted from the box's acceleration alone, it held on)."""
+    import dataclasses
+
+    from sim_bridge_node.suction import HoldEnd, SuctionGripper
+
+    world = _CupWorld()
+    try:
+        if pinned:
+            world.pin()
+        tool = dataclasses.replace(cell.arm.end_effector, max_holding_force_n=8.0)
+        gripper = SuctionGripper(world, tool, np.random.default_rng(0))
+        world.move_cup(0.103, gripper, 120)
+        gripper.set_suction(True)
+        assert world.move_cup(0.098, gripper, 240, speed_m_s=0.02) is None and gripper.vacuum
+        ended = world.move_cup(0.2, gripper, 1200, speed_m_s=0.05)
+        if pinned:
+            assert ended is HoldEnd.OVERLOAD
+            box_z = world.client.getBasePositionAndOrientation(world.box)[0][2]
+            assert box_z < 0.07  # it never rose past the bar
+        else:
+            assert ended is None and gripper.vacuum
+            assert world.client.getBasePositionAndOrientation(world.box)[0][2] > 0.14
+    finally:
+        world.client.disconnect()
