@@ -16,10 +16,12 @@ moment about the lip centre, all of m (a - g) at the object's centre of mass. ``
 makes a sealed hold fail at a random moment in its first seconds, for fault tests; the object
 that slipped does not seal again until the suction is switched off.
 
-Where the held object touches another body, its acceleration comes from that contact as
-much as from the cup: pressed onto it (the hold constraint pushes the object along the cup
-axis), the cup carries no load, as a compressed bellows does not tear off; held back by it,
-the load is at least the constraint's pull along the axis.
+While the cup presses the held object onto another body it touches (the hold constraint
+pushes the object along the cup axis), the cup carries no load: the object's acceleration
+then comes from that contact as much as from the cup, and a compressed bellows does not tear
+off. An object held back by what it touches (pinned) is still judged by its acceleration
+alone, which is low until it breaks free: the constraint's pull is not counted (counted, it
+tore light boxes off wherever they rubbed a neighbour in their lift).
 
 The constraint itself transmits at most HOLD_FORCE_FACTOR x the holding force. Pressed harder
 onto a pile (the task lowers a held object into contact), the cup gives way, as a bellows does,
@@ -230,15 +232,12 @@ class SuctionGripper:
                     float(v) for v in self.world.tool_pose_world()[:3, 3])
             return None
         load = self._load_n(dt_s)
-        tension_n = self._touching_tension_n()
-        if tension_n is not None:
-            # Touching another body, the object's acceleration comes from that contact as
-            # much as from the cup. Pressed onto it (the press at the pick, a lowering onto
-            # the pile), the cup carries nothing, and a compressed bellows does not tear off:
-            # counted from the acceleration, 19 shoe boxes in 1003 picks of the soak at
-            # b43a66a tore off 0.07-0.12 s after their seal formed, before their lift. Held
-            # back by it (pinned), the cup pulls as hard as the constraint does.
-            load = 0.0 if tension_n <= 0.0 else max(load, tension_n)
+        if self._pressed_onto_support():
+            # The object's acceleration comes from what it is pressed onto as much as from
+            # the cup, and a compressed bellows does not tear off. Counted as the cup's load,
+            # 19 shoe boxes in 1003 picks of the soak at b43a66a tore off 0.07-0.12 s after
+            # their seal formed, before their lift began.
+            load = 0.0
         self.last_load_n = load
         self._peak_load_n = max(self._peak_load_n, load)
         if load > self.tool.max_holding_force_n:
@@ -282,17 +281,17 @@ class SuctionGripper:
         self.last_hold_end = why
         return why
 
-    def _touching_tension_n(self) -> float | None:
-        """Where the held object touches another body: the pull the hold constraint puts on
-        it along the cup axis [N] (negative: the cup presses it onto what it touches);
-        None where it touches nothing but the cup. pybullet reports the constraint's force on
-        the cup, in world axes: along the axis when the object hangs from it."""
+    def _pressed_onto_support(self) -> bool:
+        """The cup presses the held object onto another body it touches (the press at the
+        pick, a lowering onto the pile): the hold constraint pushes the object along the cup
+        axis, away from the cup. pybullet reports the constraint's force on the cup, in world
+        axes: along the axis when the object hangs from it, against it when pressed."""
         arm = self.world.arm.body_id
         if not any(contact[2] != arm for contact in self.client.getContactPoints(
                 bodyA=self.held_body)):
-            return None
+            return False
         force = np.asarray(self.client.getConstraintState(self._constraint)[:3], dtype=float)
-        return float(force @ self.world.tool_pose_world()[:3, 2])
+        return float(force @ self.world.tool_pose_world()[:3, 2]) <= 0.0
 
     def _load_n(self, dt_s: float) -> float:
         body = self.held_body

@@ -207,11 +207,6 @@ class _CupWorld:
     def object_index(self, body):
         return 0 if body == self.box else None
 
-    def pin(self):
-        """A fixed bar across the box's far end, 5 mm over its top: the box cannot rise."""
-        self.client.createMultiBody(0, self.client.createCollisionShape(
-            self.pybullet.GEOM_BOX, halfExtents=[0.02, 0.1, 0.01]), basePosition=[0.1, 0, 0.115])
-
     def move_cup(self, z_m, gripper, steps, speed_m_s=1.0):
         for step in range(steps):
             self.client.setJointMotorControl2(self.arm.body_id, 0,
@@ -249,32 +244,3 @@ def test_a_seal_pressed_onto_a_supported_object_holds_and_tears_off_once_it_carr
     finally:
         world.client.disconnect()
 
-
-@pytest.mark.parametrize("pinned", [False, True])
-def test_a_slow_lift_holds_a_free_object_and_tears_off_a_pinned_one(cell, pinned):
-    """A cup that holds 8 N lifts the 0.6 kg box (5.9 N) slowly. Free, it holds. Pinned under
-    a bar, the box hardly accelerates, but the cup pulls on it as hard as the hold constraint
-    does, and the seal tears off (counted from the box's acceleration alone, it held on)."""
-    import dataclasses
-
-    from sim_bridge_node.suction import HoldEnd, SuctionGripper
-
-    world = _CupWorld()
-    try:
-        if pinned:
-            world.pin()
-        tool = dataclasses.replace(cell.arm.end_effector, max_holding_force_n=8.0)
-        gripper = SuctionGripper(world, tool, np.random.default_rng(0))
-        world.move_cup(0.103, gripper, 120)
-        gripper.set_suction(True)
-        assert world.move_cup(0.098, gripper, 240, speed_m_s=0.02) is None and gripper.vacuum
-        ended = world.move_cup(0.2, gripper, 1200, speed_m_s=0.05)
-        if pinned:
-            assert ended is HoldEnd.OVERLOAD
-            box_z = world.client.getBasePositionAndOrientation(world.box)[0][2]
-            assert box_z < 0.07  # it never rose past the bar
-        else:
-            assert ended is None and gripper.vacuum
-            assert world.client.getBasePositionAndOrientation(world.box)[0][2] > 0.14
-    finally:
-        world.client.disconnect()
