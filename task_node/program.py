@@ -770,18 +770,19 @@ class BinTransferProgram:
                 place.final_q, [io.tool_pose(named[slot])], "start=planned") \
                 if settings.mode == "async" and not place.failed else None
             ahead = self._look_ahead_async(ahead, *look)
-            if not place.failed:  # lowered: a short drop stays in the bin
+            lowered = not place.failed
+            if lowered:  # lowered: a short drop stays in the bin
                 self._enter(Phase.PLACE, record)
                 # Into contact: the pile in the target bin may stand higher than the rim (the
                 # planner does not know it); where it stops the object, the object is placed,
                 # and the rise is planned from where the arm rests once it has let go.
                 try:
                     at_place = self._execute_into_contact(place, "place", record)
+                    if float(np.max(np.abs(at_place - place.final_q))) > CONTACT_REPLAN_RAD:
+                        raise_key = None
                 except MoveNotRun as error:  # let go over the slot, where the arm stands
                     record.add_note(f"{error}: let go over the slot")
-                    at_place = io.current_q()
-                if float(np.max(np.abs(at_place - place.final_q))) > CONTACT_REPLAN_RAD:
-                    raise_key = None
+                    lowered = False
             ahead = self._look_ahead_async(ahead, *look)
             self._enter(Phase.RELEASE, record)
             still_held = io.vacuum()
@@ -806,7 +807,7 @@ class BinTransferProgram:
                                     "into it or over its wall (the target's next look says)")
                 self.failed_attempts += 1
             ahead = self._look_ahead_async(ahead, *look)
-            if not place.failed:
+            if lowered:  # (not lowered, the arm stands over the slot already)
                 self._enter(Phase.RAISE, record)
                 over_slot = io.tool_pose(named[slot])
                 raised = self._execute_replanning(
@@ -1008,7 +1009,8 @@ class BinTransferProgram:
                 lowered = False
         io.set_suction(False)
         io.wait_vacuum(False, settings.release_wait_s)
-        self.put_back_at_start = "carried over the source bin and lowered onto the pile there"
+        self.put_back_at_start = "carried over the source bin and " + (
+            "lowered onto the pile there" if lowered else "let go from there")
         if lowered:
             self._execute_replanning(None, lambda: io.plan_joint(
                 io.current_q(), above_source, "start=planned"), "rise", record)
