@@ -20,8 +20,8 @@ While the cup presses the held object onto another body it touches (the hold con
 pushes the object along the cup axis), the cup carries no load: the object's acceleration
 then comes from that contact as much as from the cup, and a compressed bellows does not tear
 off. An object held back by what it touches (pinned) is still judged by its acceleration
-alone, which is low until it breaks free: the constraint's pull is not counted (counted, it
-tore light boxes off wherever they rubbed a neighbour in their lift).
+alone, which is low until it breaks free: the constraint's pull is not counted (counted,
+light boxes that had held tore off at 40-55 N, in a 300-pick soak at f706ee9).
 
 The constraint itself transmits at most HOLD_FORCE_FACTOR x the holding force. Pressed harder
 onto a pile (the task lowers a held object into contact), the cup gives way, as a bellows does,
@@ -235,8 +235,8 @@ class SuctionGripper:
         if self._pressed_onto_support():
             # The object's acceleration comes from what it is pressed onto as much as from
             # the cup, and a compressed bellows does not tear off. Counted as the cup's load,
-            # 19 shoe boxes in 1003 picks of the soak at b43a66a tore off 0.07-0.12 s after
-            # their seal formed, before their lift began.
+            # 5 shoe boxes standing on their end in 1003 picks of the soak at b43a66a tore
+            # off while the cup pressed on them, before their lift was sent.
             load = 0.0
         self.last_load_n = load
         self._peak_load_n = max(self._peak_load_n, load)
