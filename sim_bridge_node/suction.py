@@ -231,8 +231,9 @@ class SuctionGripper:
                 self._best_tool_xyz = tuple(
                     float(v) for v in self.world.tool_pose_world()[:3, 3])
             return None
-        load = self._load_n(dt_s)
-        if self._pressed_onto_support():
+        tool_pose = self.world.tool_pose_world()  # once a step, for both
+        load = self._load_n(dt_s, tool_pose)
+        if self._pressed_onto_support(tool_pose[:3, 2]):
             # The object's acceleration comes from what it is pressed onto as much as from
             # the cup, and a compressed bellows does not tear off. Counted as the cup's load,
             # 5 shoe boxes standing on their end in 1003 picks of the soak at b43a66a tore
@@ -281,7 +282,7 @@ class SuctionGripper:
         self.last_hold_end = why
         return why
 
-    def _pressed_onto_support(self) -> bool:
+    def _pressed_onto_support(self, axis_world: np.ndarray) -> bool:
         """The cup presses the held object onto another body it touches (the press at the
         pick, a lowering onto the pile): the hold constraint pushes the object along the cup
         axis, away from the cup. pybullet reports the constraint's force on the cup, in world
@@ -291,9 +292,9 @@ class SuctionGripper:
                 bodyA=self.held_body)):
             return False
         force = np.asarray(self.client.getConstraintState(self._constraint)[:3], dtype=float)
-        return float(force @ self.world.tool_pose_world()[:3, 2]) <= 0.0
+        return float(force @ axis_world) <= 0.0
 
-    def _load_n(self, dt_s: float) -> float:
+    def _load_n(self, dt_s: float, tool_pose: np.ndarray) -> float:
         body = self.held_body
         mass = self._held_mass_kg
         velocity = np.array(self.client.getBaseVelocity(body)[0])
@@ -303,7 +304,6 @@ class SuctionGripper:
             self._acceleration = (1 - blend) * self._acceleration + blend * raw
         self._previous_velocity = velocity
         force = mass * (self._acceleration - np.array([0.0, 0.0, -GRAVITY_M_S2]))
-        tool_pose = self.world.tool_pose_world()
         axis = tool_pose[:3, 2]
         position, _ = self.client.getBasePositionAndOrientation(body)
         lever = np.array(position) - tool_pose[:3, 3]

@@ -916,21 +916,18 @@ class BinTransferProgram:
                 "stir")
             if not plan.failed:
                 break
-        not_run = None
-        if not plan.failed:
-            try:
-                self._execute_into_contact(plan, "stir", record)
-            except MoveNotRun as error:
-                not_run = error
-        if not plan.failed and not_run is None:
-            self._execute_replanning(None, lambda: io.plan_joint(
-                io.current_q(), above_source, "start=planned"), "to source", record)
-        elif not_run is not None:
-            record.result = "stir_failed"
-            record.note = str(not_run)
-        else:
+        if plan.failed:
             record.result = "stir_failed"
             record.note = f"no push could be planned: {plan.reason}"
+        else:
+            try:
+                self._execute_into_contact(plan, "stir", record)
+            except MoveNotRun as error:  # the arm stands over the source bin still
+                record.result = "stir_failed"
+                record.note = str(error)
+            else:
+                self._execute_replanning(None, lambda: io.plan_joint(
+                    io.current_q(), above_source, "start=planned"), "to source", record)
         self._close(record)
 
     def _held_after_lift(self, record: PickRecord, pick, attempts_by_object: dict, lifted,

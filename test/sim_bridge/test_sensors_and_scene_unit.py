@@ -207,12 +207,12 @@ class _CupWorld:
     def object_index(self, body):
         return 0 if body == self.box else None
 
-    def move_cup(self, z_m, gripper, steps, speed_m_s=1.0):
+    def move_cup(self, z_m, gripper, steps):
         for step in range(steps):
             self.client.setJointMotorControl2(self.arm.body_id, 0,
                                               self.pybullet.POSITION_CONTROL,
                                               targetPosition=z_m - 0.1, force=200,
-                                              maxVelocity=speed_m_s)
+                                              maxVelocity=1.0)
             self.client.stepSimulation()
             ended = gripper.update(step / 240, 1 / 240)
             if ended is not None:
@@ -243,4 +243,3 @@ def test_a_seal_pressed_onto_a_supported_object_holds_and_tears_off_once_it_carr
         assert gripper.hold_log[-1].peak_load_n > 3.0
     finally:
         world.client.disconnect()
-
