@@ -383,7 +383,9 @@ class SimBridgeNode(Node):
                 f"ended by {hold.end.value}: peak load {hold.peak_load_n:.1f} N, "
                 f"{hold.peak_load_n / force_n:.0%} of the holding force; held "
                 f"{np.hypot(*hold.centre_in_tool_m[:2]):.3f} m off its centre of mass, "
-                f"{hold.centre_in_tool_m[2]:.3f} m below the lip")
+                f"{hold.centre_in_tool_m[2]:.3f} m below the lip; at sim {hold.ended_s:.2f} s "
+                f"with the lip at {np.array2string(np.asarray(hold.tool_xyz_world), precision=3)}"
+                f" m, touching {', '.join(hold.touching) or 'nothing'}")
         missed, suction.miss_log[:] = list(suction.miss_log), []
         for miss in missed:
             self.get_logger().info(seal_miss_text(miss, drops, suction.tool))

@@ -68,6 +68,11 @@ class HoldRecord:
     # where the object's centre of mass was, in tool axes, when it sealed [m]: its distance
     # from the cup's axis is the lever of the peel moment
     centre_in_tool_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ended_s: float = float("nan")
+    # where the lip centre was when it ended [m], and what the object touched then besides
+    # the cup (``SimWorld.body_label``): an overload against a neighbour or a wall says so
+    tool_xyz_world: tuple[float, float, float] = (float("nan"),) * 3
+    touching: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -271,9 +276,15 @@ class SuctionGripper:
             self._slip_at_s = now_s + float(self.rng.uniform(*SLIP_WINDOW_S))
 
     def _drop(self, why: HoldEnd) -> HoldEnd:
+        arm = self.world.arm.body_id
+        touching = sorted({self.world.body_label(contact[2]) for contact in
+                           self.client.getContactPoints(bodyA=self.held_body)
+                           if contact[2] != arm})
+        tool_xyz = tuple(float(v) for v in self.world.tool_pose_world()[:3, 3])
         self.hold_log.append(HoldRecord(self.world.object_index(self.held_body),
                                         self._held_since_s, why, self._peak_load_n,
-                                        self._held_centre_in_tool_m))
+                                        self._held_centre_in_tool_m, self._now_s, tool_xyz,
+                                        tuple(touching)))
         if self._constraint is not None:
             self.client.removeConstraint(self._constraint)
         self._constraint = None

@@ -127,5 +127,17 @@ class SimWorld:
         except ValueError:
             return None
 
+    def body_label(self, body_id: int) -> str:
+        """What a body is, for logs: "object 3 (tea_box)", "source bin", "table", "arm"."""
+        index = self.object_index(body_id)
+        if index is not None:
+            return f"object {index} ({self.scene.drops[index].model_name})"
+        for name, bin_id in self.bin_ids.items():
+            if bin_id == body_id:
+                return f"{name} bin"
+        if body_id == self.table_id:
+            return "table"
+        return "arm" if body_id == self.arm.body_id else f"body {body_id}"
+
     def step(self) -> None:
         self.client.stepSimulation()

@@ -207,6 +207,9 @@ class _CupWorld:
     def object_index(self, body):
         return 0 if body == self.box else None
 
+    def body_label(self, body):
+        return {self.floor: "floor", self.box: "box"}.get(body, f"body {body}")
+
     def move_cup(self, z_m, gripper, steps):
         for step in range(steps):
             self.client.setJointMotorControl2(self.arm.body_id, 0,
@@ -241,5 +244,34 @@ def test_a_seal_pressed_onto_a_supported_object_holds_and_tears_off_once_it_carr
         assert world.move_cup(0.3, gripper, 480) is HoldEnd.OVERLOAD  # lifted: torn off
         assert not gripper.vacuum and gripper.hold_log[-1].end is HoldEnd.OVERLOAD
         assert gripper.hold_log[-1].peak_load_n > 3.0
+    finally:
+        world.client.disconnect()
+
+
+def test_a_hold_record_says_when_and_where_it_ended_and_what_the_object_touched(cell):
+    """Released on the floor: the record names the floor; torn off in the air: nothing, at
+    the lip's height then and the time of the step it ended in."""
+    from sim_bridge_node.suction import HoldEnd, SuctionGripper
+
+    world = _CupWorld()
+    try:
+        gripper = SuctionGripper(world, cell.arm.end_effector, np.random.default_rng(0))
+        world.move_cup(0.103, gripper, 120)
+        gripper.set_suction(True)
+        world.move_cup(0.096, gripper, 240)
+        assert gripper.vacuum
+        gripper.set_suction(False)
+        released = gripper.hold_log[-1]
+        assert released.end is HoldEnd.RELEASED and released.touching == ("floor",)
+        assert released.ended_s == pytest.approx(239 / 240)
+        assert released.tool_xyz_world[2] == pytest.approx(0.096, abs=2e-3)
+        gripper.set_suction(True)
+        world.move_cup(0.096, gripper, 60)
+        assert gripper.vacuum
+        world.move_cup(0.25, gripper, 240)  # lifted clear of the floor, still held
+        assert gripper.vacuum
+        gripper.set_suction(False)
+        assert gripper.hold_log[-1].touching == ()
+        assert gripper.hold_log[-1].tool_xyz_world[2] > 0.2
     finally:
         world.client.disconnect()
