@@ -152,16 +152,41 @@ def footprint_in_tool(seen: SeenObject, tool_pose_world: np.ndarray,
 GRAVITY_M_S2 = 9.81
 
 
+def still_load_n(mass_kg: float, centre_in_tool_m: np.ndarray, up_in_tool: np.ndarray,
+                 cup_radius_m: float, shear_friction: float) -> float:
+    """The load an object held still puts on the cup: its weight ``m g`` along ``up_in_tool``
+    (the world's up in tool axes, z from the lip into the object) taken by the cup as a pull
+    along its axis, a shear across it (held up to ``shear_friction`` x the holding force) and
+    a peel moment about the lip centre (held up to holding force x cup radius):
+    ``max(pull, 0) + |shear| / friction + |peel| / radius``. Cup straight down, that is
+    ``m g (1 + offset / r)``; tilted by t, the shear ``m g sin t`` and the moment of the weight
+    about the lip, ``m g depth sin t``, add to it (a 0.6 kg shoe box held 5.5 cm deep with the
+    cup tilted 33 deg: 23 N of the cup's 40, against 6 N cup down)."""
+    up = np.asarray(up_in_tool, dtype=float)
+    force = mass_kg * GRAVITY_M_S2 * up / np.linalg.norm(up)
+    pull = -float(force[2])
+    shear = float(np.hypot(force[0], force[1]))
+    moment = np.cross(np.asarray(centre_in_tool_m, dtype=float), force)
+    peel = float(np.hypot(moment[0], moment[1]))
+    return max(pull, 0.0) + shear / shear_friction + peel / cup_radius_m
+
+
+CUP_DOWN_UP_IN_TOOL = np.array([0.0, 0.0, -1.0])  # the world's up, in tool axes, cup down
+
+
 def carry_speed(mass_kg: float, centre_in_tool_m: np.ndarray, holding_force_n: float,
                 cup_radius_m: float, shear_friction: float,
-                full_speed_acceleration_m_s2: float, slowest: float) -> float:
+                full_speed_acceleration_m_s2: float, slowest: float,
+                up_in_tool: np.ndarray = CUP_DOWN_UP_IN_TOOL) -> float:
     """The share of the joint limits at which a held object stays on the cup (1: full speed).
 
     The cup carries m (a - g) at the object's centre ``centre_in_tool_m`` (tool axes, z from the
     lip down): the pull along its axis, a shear across it that the lip holds up to
     ``shear_friction`` x its holding force (the vacuum-gripper makers' rule of thumb, 0.5), and a
-    peel moment about the lip that it holds up to holding force x cup radius. Held still, cup
-    down: load m g (1 + offset / r), the offset being the centre's distance from the cup's axis.
+    peel moment about the lip that it holds up to holding force x cup radius. Held still, that
+    is ``still_load_n`` at the cup's attitude (``up_in_tool``, the world's up in tool axes;
+    cup down by default): m g (1 + offset / r) cup down, the offset being the centre's
+    distance from the cup's axis, and more tilted.
     Each m/s^2 of tool acceleration adds m (1 / friction + depth / r) across the axis, or
     m (1 + offset / r) along it. The tool's peak acceleration is taken to scale with the share
     of the limits, ``full_speed_acceleration_m_s2`` at full speed: the speed returned keeps the
@@ -170,7 +195,8 @@ def carry_speed(mass_kg: float, centre_in_tool_m: np.ndarray, holding_force_n: f
     the slowest."""
     offset_m = float(np.hypot(centre_in_tool_m[0], centre_in_tool_m[1]))
     depth_m = max(float(centre_in_tool_m[2]), 0.0)
-    still_n = mass_kg * GRAVITY_M_S2 * (1.0 + offset_m / cup_radius_m)
+    still_n = still_load_n(mass_kg, centre_in_tool_m, up_in_tool, cup_radius_m,
+                           shear_friction)
     per_acceleration_n = mass_kg * max(1.0 / shear_friction + depth_m / cup_radius_m,
                                        1.0 + offset_m / cup_radius_m)
     if still_n >= holding_force_n:

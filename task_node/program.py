@@ -603,7 +603,7 @@ class BinTransferProgram:
             lift_end = io.tool_pose(above_source)
             raise_m = self._lift_raise_m(seen, detection, lift_end[2, 3] - box[2])
             lift_end[2, 3] += raise_m
-            lift_path = [pick["pre"], lift_end]
+            lift_path = [pick["up"], lift_end]
             record.lift_raise_m = raise_m
             # Async: planned ahead from where the descend ends and from LIFT_ALSO_FROM_M
             # before that: the cup stops where the object stops it, and a lift more than 0.008
@@ -691,7 +691,7 @@ class BinTransferProgram:
                     io.current_q(), lift_path, f"start=planned{pace}"), record, "lift")
             if lift.failed and raise_m:  # no higher: to above the source bin, as before
                 raise_m = record.lift_raise_m = 0.0
-                lift_path = [pick["pre"], io.tool_pose(above_source)]
+                lift_path = [pick["up"], io.tool_pose(above_source)]
                 lift = self._wait_plan(io.plan_cartesian(
                     io.current_q(), lift_path, f"start=planned{pace}"), record, "lift")
             if not sealed:
@@ -1039,10 +1039,13 @@ class BinTransferProgram:
         mass_kg = dict(settings.object_masses_kg).get(seen.name)
         if mass_kg is None:
             return 1.0
+        # At the cup's attitude at the seal, the most tilted of the carry (the lift turns it
+        # upright on its way to above the source bin): its static load is the largest there.
+        up_in_tool = np.asarray(contact_world, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
         return carry_speed(mass_kg, centre_in_tool(seen, contact_world),
                            settings.cup_holding_force_n, settings.cup_radius_m,
                            settings.cup_shear_friction, settings.full_speed_acceleration_m_s2,
-                           settings.slowest_carry_speed)
+                           settings.slowest_carry_speed, up_in_tool)
 
     def _bin_around(self, tool_xyz_world) -> str | None:
         """The bin the cup is down in: ``tool_xyz_world`` over its sure inside and no higher
@@ -1388,9 +1391,16 @@ class BinTransferProgram:
         contact = tilted_from_walls(contact, pick_pose_world, self.io.bin_pose("source"),
                                     self.settings.wall_tilt_within_m,
                                     self.settings.wall_tilt_deg, self.settings.wall_tilt_level_deg)
-        return {"pose": pick_pose_world,
-                "contact": along_tool_z(contact, self.settings.press_m),
-                "pre": along_tool_z(contact, -self.settings.approach_m)}
+        pressed = along_tool_z(contact, self.settings.press_m)
+        # The lift leaves straight up, not back along a tilted cup's axis: the bin's walls are
+        # vertical, and backing out along the axis drove a held box leaning on a wall into it
+        # (a shoe box in the soak, pressed on the wall with 100-200 N all the way up and torn
+        # off where its edge slipped over the rim). Straight up still comes off any support
+        # that is less steep than a wall.
+        up = pressed.copy()
+        up[2, 3] += self.settings.approach_m
+        return {"pose": pick_pose_world, "contact": pressed,
+                "pre": along_tool_z(contact, -self.settings.approach_m), "up": up}
 
     def _while_descending(self, choose, lifts: list, lift_path, pace: str,
                           until_s: float) -> None:

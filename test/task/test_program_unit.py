@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from task_node.attempts import AttemptCounts
 from task_node.grasp import along_tool_z, toward_vertical, turned_about_z
@@ -297,7 +298,6 @@ def test_turned_about_z_keeps_the_approach_axis():
 
 
 def test_toward_vertical_relieves_tilt_up_to_the_limit_and_keeps_the_point():
-    from scipy.spatial.transform import Rotation
 
     pose = np.eye(4)
     pose[:3, :3] = (Rotation.from_euler("y", 30, degrees=True)
@@ -343,7 +343,6 @@ def test_a_pick_by_a_wall_is_approached_leaning_away_from_it():
     middle = down_at(0.0, 0.05)
     np.testing.assert_allclose(tilted_from_walls(middle, middle, bin_pose, 0.023, 12.0, 3.0),
                                middle)
-    from scipy.spatial.transform import Rotation
 
     face_tilted = by_wall.copy()  # a face 5 deg off level
     face_tilted[:3, :3] = Rotation.from_euler("x", 5.0, degrees=True).as_matrix() @ \
@@ -550,6 +549,34 @@ def test_the_carry_speed_keeps_the_cups_peak_load_within_its_holding_force():
     assert load == pytest.approx(40.0, rel=1e-6)
 
 
+def test_a_tilted_cup_carries_the_weights_shear_and_moment_and_so_goes_slower():
+    """The simulated cup's rule (sim_bridge_node/suction.py) at rest: a shoe box sealed 5.5 cm
+    above its centre with the cup tilted 33 deg puts 23 N on the cup (6 N straight down); the
+    soak's shoe boxes held so tore off at half speed."""
+    from task_node.grasp import carry_speed, still_load_n
+
+    tilt = np.radians(33.0)
+    tilted_up = np.array([np.sin(tilt), 0.0, -np.cos(tilt)])  # the world's up, in tool axes
+    centre = np.array([0.0, 0.0, 0.055])
+    down = still_load_n(0.6, centre, np.array([0.0, 0.0, -1.0]), 0.015, 0.5)
+    assert down == pytest.approx(0.6 * 9.81)
+    tilted = still_load_n(0.6, centre, tilted_up, 0.015, 0.5)
+    expected = 0.6 * 9.81 * (np.cos(tilt) + np.sin(tilt) / 0.5 + 0.055 * np.sin(tilt) / 0.015)
+    assert tilted == pytest.approx(expected) and 22.0 < tilted < 24.0
+    # Upside down, the cup pushes: no pull, and the weight rests on the lip.
+    assert still_load_n(0.6, centre, np.array([0.0, 0.0, 1.0]), 0.015, 0.5) == 0.0
+
+    def speed(up):
+        return carry_speed(0.6, centre, holding_force_n=40.0, cup_radius_m=0.015,
+                           shear_friction=0.5, full_speed_acceleration_m_s2=21.0, slowest=0.3,
+                           up_in_tool=up)
+    assert speed(np.array([0.0, 0.0, -1.0])) > 0.45
+    mild = np.radians(10.0)
+    assert 0.3 < speed(np.array([np.sin(mild), 0.0, -np.cos(mild)])) < \
+        speed(np.array([0.0, 0.0, -1.0]))
+    assert speed(tilted_up) == 0.3
+
+
 def test_a_held_object_is_lifted_carried_and_lowered_at_its_carry_speed():
     from task_node.grasp import SeenObject
     from task_node.placement import PlaceChoice
@@ -567,6 +594,15 @@ def test_a_held_object_is_lifted_carried_and_lowered_at_its_carry_speed():
         return SeenObject(name, pose, np.array(size), False)
     shoe_box = task._carry_speed(seen("shoe_box", [0.25, 0.15, 0.10]), contact)
     assert 0.45 < shoe_box < 0.55
+    # The box tilted 30 deg with the cup on its top face: its weight's moment about the lip
+    # and its shear slow it down. (Its centre straight under the lip would have no moment.)
+    turn = Rotation.from_euler("x", 30, degrees=True).as_matrix()
+    tilted = contact.copy()
+    tilted[:3, :3] = turn @ contact[:3, :3]
+    box = seen("shoe_box", [0.25, 0.15, 0.10])
+    box.pose_world[:3, :3] = turn
+    box.pose_world[:3, 3] = tilted[:3, 3] + 0.05 * tilted[:3, 2]
+    assert task._carry_speed(box, tilted) == settings.slowest_carry_speed < shoe_box
     assert task._carry_speed(seen("cube", [0.05, 0.05, 0.05]), contact) == 1.0
     assert task._carry_speed(seen("unknown", [0.3, 0.3, 0.3]), contact) == 1.0
     io = task.io
@@ -804,7 +840,6 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     """IK found no pose on the line (a joint limit): the face approached up to the seal's
     limit less a margin from its normal, once; a blocked line (a collision of the arm) is
     not asked again, and a tool collision is tried with the cup turned as before."""
-    from scipy.spatial.transform import Rotation
 
     class DescendIo(FakeIo):
         def __init__(self, reasons):
@@ -839,6 +874,12 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     task = BinTransferProgram(io, settings)
     pick = task._pick_poses(face)
     assert tilt_deg(pick["contact"]) == pytest.approx(20.0)
+    # Approached along the cup's axis, lifted straight up from the seal, the cup as it was.
+    approach = pick["contact"][:3, 3] - pick["pre"][:3, 3]
+    np.testing.assert_allclose(approach / np.linalg.norm(approach), pick["contact"][:3, 2])
+    np.testing.assert_allclose(pick["up"][:3, 3] - pick["contact"][:3, 3],
+                               [0.0, 0.0, settings.approach_m], atol=1e-12)
+    np.testing.assert_allclose(pick["up"][:3, :3], pick["contact"][:3, :3])
     failed = FakePlan("descend0", failed=True)
     failed.reason = out_of_reach
     descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
