@@ -207,6 +207,7 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
     # per transfer, sim s from the task's start call to the driver's start (the look is timed
     # from the latter)
     result["start_lags_s"] = report.get("start_lags_s", [])
+    result["unholdable_picks"] = report.get("unholdable_picks", [])
     return result
 
 

@@ -133,6 +133,8 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "failed_attempts": failed,
         "success_rate": success_rate,
         "descends_refused": refused,
+        # picks the task left out, the object too heavy for the cup held so (not attempts)
+        "picks_left_out_unholdable": sum(len(r.get("unholdable_picks", [])) for r in runs),
         "success_rate_of_descends": (attempts - failed) / descended if descended > 0 else None,
         "objects_total": sum(r["objects_total"] for r in runs),
         "objects_transferred": sum(r["objects_transferred"] for r in runs),

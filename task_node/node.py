@@ -1034,6 +1034,7 @@ class TaskNode(Node):
             "put_back_at_start": program.put_back_at_start,
             "driver_losses": list(self.driver_losses),
             "stirs": [vars(r) for r in program.stir_records],
+            "unholdable_picks": list(program.unholdable_picks),
             "end_s": self.now_s(),
             "estop_presses": self._estop_presses - self._run_counts[0],
             "estop_interruptions": self.estop_interruptions - self._run_counts[1],

@@ -47,6 +47,7 @@ from task_node.grasp import (
     keep_yaw,
     largest_footprint_m,
     object_at,
+    still_load_n,
     tilted_from_walls,
     top_z_m,
     toward_vertical,
@@ -199,6 +200,12 @@ class TaskSettings:
     cup_radius_m: float = 0.015
     cup_shear_friction: float = 0.5
     cup_holding_force_n: float = 40.0
+    # A pick where the object, held still, would put more than this share of the holding force
+    # on the cup (grasp.still_load_n, at the cup's attitude there) is not taken: the cup
+    # cannot carry it, and lifting it only drops it. A shoe box standing tilted 30 deg against
+    # a wall, sealed on its end face, loads the cup with 43 N at rest; the soak dropped one
+    # such six times in a row. The pick waits for the pile to change (a stir moves it) [1].
+    max_still_load_share: float = 0.75
     object_masses_kg: tuple[tuple[str, float], ...] = ()  # the catalogue's (name, mass)
     # Where each bin's inside surely is, whatever the scene's spread: (name, centre x, centre y,
     # yaw [rad], half length, half width, rim z) [m]. A restarted task node that finds the cup
@@ -248,6 +255,8 @@ class BinTransferProgram:
         self.picks: list[PickRecord] = []
         self.transferred = 0
         self.failed_attempts = 0
+        # picks left out because the cup could not carry the object held so (max_still_load_share)
+        self.unholdable_picks: list[dict] = []
         self.stop_reason = ""
         self.put_back_at_start = ""  # held an object at start: how it was put back, and where
         self.stir_records: list[PickRecord] = []  # recovery pushes through the clutter
@@ -1375,12 +1384,39 @@ class BinTransferProgram:
             if attempts_by_object.failures(pick_pose, name) >= \
                     self.settings.max_attempts_per_object:
                 continue
+            pick = self._pick_poses(pick_pose)
+            if not self._holdable(seen, pick["contact"]):
+                continue
             if not attempts_by_object.deferred(pick_pose, name):
-                return self._pick_poses(pick_pose), seen
-            allowed.append((pick_pose, seen))
+                return pick, seen
+            allowed.append((pick, seen))
         if allowed:
-            return self._pick_poses(allowed[0][0]), allowed[0][1]
+            return allowed[0]
         return None
+
+    def _holdable(self, seen, contact_world: np.ndarray) -> bool:
+        """Whether the cup, sealed at ``contact_world``, can hold ``seen`` still with the share
+        of its holding force ``max_still_load_share`` (an uncatalogued object: yes). A pick
+        left out is recorded in ``unholdable_picks``."""
+        load_n = self._still_load_n(seen, contact_world)
+        limit_n = self.settings.max_still_load_share * self.settings.cup_holding_force_n
+        if load_n is None or load_n <= limit_n:
+            return True
+        self.unholdable_picks.append({
+            "t_s": self.io.now_s(), "object_name": seen.name, "still_load_n": round(load_n, 1),
+            "limit_n": round(limit_n, 1),
+            "tilt_deg": round(float(np.degrees(np.arccos(np.clip(
+                -contact_world[2, 2], -1.0, 1.0)))), 1)})
+        return False
+
+    def _still_load_n(self, seen, contact_world: np.ndarray) -> float | None:
+        """grasp.still_load_n of ``seen`` sealed at ``contact_world`` (None: not catalogued)."""
+        mass_kg = dict(self.settings.object_masses_kg).get(seen.name) if seen else None
+        if mass_kg is None:
+            return None
+        up_in_tool = np.asarray(contact_world, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        return still_load_n(mass_kg, centre_in_tool(seen, contact_world), up_in_tool,
+                            self.settings.cup_radius_m, self.settings.cup_shear_friction)
 
     def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0,
                     relief_deg: float | None = None):

@@ -789,6 +789,51 @@ def test_a_pick_goes_to_an_object_that_has_not_just_failed_while_the_look_offers
     assert task._choose(detection, attempts) is None
 
 
+def test_a_pick_the_cup_could_not_hold_the_object_by_is_left_out_and_recorded():
+    """A shoe box standing on its end, tilted 30 deg, sealed on its end face: held still it
+    puts 36 N on the 40 N cup (grasp.still_load_n), past max_still_load_share, so the
+    cube is picked; standing upright it is picked. Uncatalogued objects are not judged."""
+    from task_node.grasp import SeenObject
+
+    class ChooseIo(HoldingIo):
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+    def standing_shoe_box(tilt_deg):
+        turn = Rotation.from_euler("x", tilt_deg, degrees=True).as_matrix()
+        face = np.eye(4)  # on its end face, tool z into it
+        face[:3, :3] = turn @ np.diag([1.0, -1.0, -1.0])
+        face[:3, 3] = (0.40, 0.0, 0.26)
+        pose = np.eye(4)  # its long side along the tool's axis
+        pose[:3, :3] = turn @ Rotation.from_euler("y", 90, degrees=True).as_matrix()
+        pose[:3, 3] = face[:3, 3] + 0.125 * face[:3, 2]
+        return face, SeenObject("shoe_box", pose, np.array((0.25, 0.15, 0.10)), False)
+
+    cube_face = np.eye(4)
+    cube_face[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    cube_face[:3, 3] = (0.55, 0.0, 0.05)
+    cube_pose = np.eye(4)
+    cube_pose[:3, 3] = (0.55, 0.0, 0.025)
+    cube = SeenObject("cube", cube_pose, np.array((0.05,) * 3), False)
+    settings = TaskSettings(object_masses_kg=(("shoe_box", 0.6), ("cube", 0.08)),
+                            cup_holding_force_n=40.0, approach_tilt_relief_deg=0.0)
+    task = BinTransferProgram(ChooseIo(), settings)
+    tilted_face, tilted = standing_shoe_box(30.0)
+    detection = type("D", (), {"picks": [tilted_face, cube_face],
+                               "objects": [tilted, cube]})()
+    assert task._choose(detection, AttemptCounts())[1].name == "cube"
+    [left_out] = task.unholdable_picks
+    assert left_out["object_name"] == "shoe_box" and left_out["tilt_deg"] == 30.0
+    assert left_out["still_load_n"] > left_out["limit_n"] == 30.0
+    upright_face, upright = standing_shoe_box(0.0)
+    detection.picks, detection.objects = [upright_face, cube_face], [upright, cube]
+    assert task._choose(detection, AttemptCounts())[1].name == "shoe_box"
+    unknown = SeenObject("unknown", tilted.pose_world, tilted.size_m, False)
+    detection.picks, detection.objects = [tilted_face], [unknown]
+    assert task._choose(detection, AttemptCounts())[1].name == "unknown"
+    assert len(task.unholdable_picks) == 1
+
+
 class PickRecordStub:
     def __init__(self):
         self.waits = []
