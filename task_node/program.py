@@ -143,8 +143,10 @@ class TaskSettings:
     approach_m: float = 0.08  # pre-pick offset along the face normal [m]
     press_m: float = 0.004  # how far past the face the cup is driven (bellows) [m]
     # A tilted face is approached up to this much closer to vertical than its normal: the lip
-    # seals within 15 deg, and a less tilted wrist reaches more of the bin [deg].
-    approach_tilt_relief_deg: float = 10.0
+    # seals within 15 deg, and a less tilted wrist reaches more of the bin. 7 leaves 8 deg for
+    # the error of the face's normal; at 10, the soak's suctions without a seal were mostly on
+    # surfaces 15.4-16.6 deg from the cup, relief and a 5-7 deg error added up [deg].
+    approach_tilt_relief_deg: float = 7.0
     # ... and up to this much where that approach is out of the arm's reach: the seal's 15 deg
     # less 2 deg for the error of the face's normal (in an offline sample, the seal's full
     # 15 deg made 10 of 25 unreachable tilted faces reachable) [deg].
