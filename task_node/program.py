@@ -259,6 +259,8 @@ class BinTransferProgram:
         self.failed_attempts = 0
         # picks left out because the cup could not carry the object held so (max_still_load_share)
         self.unholdable_picks: list[dict] = []
+        # the picks of the last look the task itself left out, and why (for the stop reason)
+        self.left_out_last_look: list[str] = []
         self.stop_reason = ""
         self.put_back_at_start = ""  # held an object at start: how it was put back, and where
         self.stir_records: list[PickRecord] = []  # recovery pushes through the clutter
@@ -558,6 +560,7 @@ class BinTransferProgram:
                     self.stop_reason = (
                         f"nothing pickable left: {detection.reason or detection.result} "
                         f"(not picked: {detection.rejected or 'none'}; "
+                        f"left out by the task: {'; '.join(self.left_out_last_look) or 'none'}; "
                         f"{len(self.stir_records)} stirs)")
                     break
                 unpickable_in_a_row = 0
@@ -1380,14 +1383,21 @@ class BinTransferProgram:
         it is on; first one that has not failed since an object last came out of the bin
         (task_node.attempts)."""
         allowed = []
+        self.left_out_last_look = []
         for pick_pose in detection.picks:
             seen = object_at(pick_pose, detection.objects)
             name = seen.name if seen else None
-            if attempts_by_object.failures(pick_pose, name) >= \
-                    self.settings.max_attempts_per_object:
+            failures = attempts_by_object.failures(pick_pose, name)
+            if failures >= self.settings.max_attempts_per_object:
+                self.left_out_last_look.append(
+                    f"{name or 'unknown'}: {failures} failed attempts or out of reach")
                 continue
             pick = self._pick_poses(pick_pose)
             if not self._holdable(seen, pick["contact"]):
+                held = self.unholdable_picks[-1]
+                self.left_out_last_look.append(
+                    f"{name}: the cup could not hold it still there ({held['still_load_n']} N "
+                    f"> {held['limit_n']} N, cup tilted {held['tilt_deg']} deg)")
                 continue
             if not attempts_by_object.deferred(pick_pose, name):
                 return pick, seen

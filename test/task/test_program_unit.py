@@ -825,6 +825,8 @@ def test_a_pick_the_cup_could_not_hold_the_object_by_is_left_out_and_recorded():
     [left_out] = task.unholdable_picks
     assert left_out["object_name"] == "shoe_box" and left_out["tilt_deg"] == 30.0
     assert left_out["still_load_n"] > left_out["limit_n"] == 30.0
+    [why] = task.left_out_last_look  # what a stop for nothing pickable says
+    assert why.startswith("shoe_box: the cup could not hold it still") and "> 30.0 N" in why
     upright_face, upright = standing_shoe_box(0.0)
     detection.picks, detection.objects = [upright_face, cube_face], [upright, cube]
     assert task._choose(detection, AttemptCounts())[1].name == "shoe_box"
