@@ -24,6 +24,7 @@ import datetime
 import json
 import os
 import platform
+import re
 import time
 
 import numpy as np
@@ -86,18 +87,23 @@ def memory_growth(baseline_kb: dict[str, int], final_kb: dict[str, int]) -> dict
 
 def pick_outcomes(runs: list[dict], top: int = 12) -> dict:
     """What the attempts ended in, over all runs: picks per result, and the commonest reasons
-    of those that did not transfer (the note up to its first colon)."""
+    of those that did not transfer (the note up to its first colon), and in detail (the
+    note's last clause, the planner's own reason where it gave one, its figures as #)."""
     results: collections.Counter = collections.Counter()
     reasons: collections.Counter = collections.Counter()
+    details: collections.Counter = collections.Counter()
     for run in runs:
         for pick in run.get("picks", []):
             result = pick.get("result") or "unfinished"
             results[result] += 1
             if result != "transferred":
-                note = str(pick.get("note", "")).split(":")[0].strip()
-                reasons[f"{result}: {note}" if note else result] += 1
+                clauses = [c.strip() for c in str(pick.get("note") or "").split(":")]
+                reasons[f"{result}: {clauses[0]}" if clauses[0] else result] += 1
+                last = re.sub(r"-?\d+(\.\d+)?", "#", clauses[-1])
+                details[f"{result}: {last}" if last else result] += 1
     return {"by_result": dict(results.most_common()),
-            "failure_reasons": dict(reasons.most_common(top))}
+            "failure_reasons": dict(reasons.most_common(top)),
+            "failure_details": dict(details.most_common(top))}
 
 
 def lag_summary(runs: list[dict]) -> dict:

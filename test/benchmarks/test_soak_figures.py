@@ -65,12 +65,18 @@ def test_pick_outcomes_count_results_and_the_reasons_of_failures():
     picks = [{"result": "transferred", "note": ""}, {"result": "transferred"},
              {"result": "plan_failed", "note": "descend: Cartesian path achieved 64 %"},
              {"result": "plan_failed", "note": "descend: no IK"},
+             {"result": "plan_failed", "note": "descend: Cartesian path achieved 6.3 % of the "
+              "line: waypoint 1: collision iiwa_suction_cup - source_bin (-2.5 mm)"},
              {"result": "no_seal", "note": ""}, {"result": None}]
     outcomes = pick_outcomes([{"picks": picks}, {"picks": picks[:1]}])
-    assert outcomes["by_result"] == {"transferred": 3, "plan_failed": 2, "no_seal": 1,
+    assert outcomes["by_result"] == {"transferred": 3, "plan_failed": 3, "no_seal": 1,
                                      "unfinished": 1}
-    assert outcomes["failure_reasons"] == {"plan_failed: descend": 2, "no_seal": 1,
+    assert outcomes["failure_reasons"] == {"plan_failed: descend": 3, "no_seal": 1,
                                            "unfinished": 1}
+    assert outcomes["failure_details"] == {
+        "plan_failed: Cartesian path achieved # %": 1, "plan_failed: no IK": 1,
+        "plan_failed: collision iiwa_suction_cup - source_bin (# mm)": 1, "no_seal": 1,
+        "unfinished": 1}
 
 
 def test_the_transfer_start_lags_are_summarized_over_every_run():
