@@ -59,6 +59,16 @@ def toward_vertical(pose_world: np.ndarray, max_deg: float) -> np.ndarray:
     return turned
 
 
+def tilt_from_down_deg(pose_world: np.ndarray) -> float:
+    """How far the pose's z axis (the tool's, or into a face) is from straight down [deg]."""
+    return float(np.degrees(np.arccos(np.clip(-pose_world[2, 2], -1.0, 1.0))))
+
+
+def world_up_in_tool(tool_pose_world: np.ndarray) -> np.ndarray:
+    """The world's up in the axes of ``tool_pose_world`` ((0, 0, -1) with the cup down)."""
+    return np.asarray(tool_pose_world, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+
+
 def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bin_pose,
                       within_m: float, tilt_deg: float, level_deg: float) -> np.ndarray:
     """The contact pose turned by ``tilt_deg`` about the lip centre so the tool leans away
@@ -68,8 +78,7 @@ def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bi
     centre 17.5 mm from it. The cup still seals:
     turned only where the face itself (``face_pose_world``, z into the face) is within
     ``level_deg`` of level, so tilt and face add to less than the seal's 15 deg."""
-    face_tilt_deg = np.degrees(np.arccos(np.clip(-face_pose_world[2, 2], -1.0, 1.0)))
-    if face_tilt_deg > level_deg:
+    if tilt_from_down_deg(face_pose_world) > level_deg:
         return contact_world.copy()
     local = bin_pose.in_bin(contact_world[:3, 3])
     clearances = bin_pose.wall_clearances_m(contact_world[:3, 3])

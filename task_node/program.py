@@ -48,10 +48,12 @@ from task_node.grasp import (
     largest_footprint_m,
     object_at,
     still_load_n,
+    tilt_from_down_deg,
     tilted_from_walls,
     top_z_m,
     toward_vertical,
     turned_about_z,
+    world_up_in_tool,
 )
 from task_node.placement import (
     LetGo,
@@ -1055,11 +1057,10 @@ class BinTransferProgram:
             return 1.0
         # At the cup's attitude at the seal, the most tilted of the carry (the lift turns it
         # upright on its way to above the source bin): its static load is the largest there.
-        up_in_tool = np.asarray(contact_world, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
         return carry_speed(mass_kg, centre_in_tool(seen, contact_world),
                            settings.cup_holding_force_n, settings.cup_radius_m,
                            settings.cup_shear_friction, settings.full_speed_acceleration_m_s2,
-                           settings.slowest_carry_speed, up_in_tool)
+                           settings.slowest_carry_speed, world_up_in_tool(contact_world))
 
     def _bin_around(self, tool_xyz_world) -> str | None:
         """The bin the cup is down in: ``tool_xyz_world`` over its sure inside and no higher
@@ -1393,8 +1394,8 @@ class BinTransferProgram:
                     f"{name or 'unknown'}: {failures} failed attempts or out of reach")
                 continue
             pick = self._pick_poses(pick_pose)
-            if not self._holdable(seen, pick["contact"]):
-                held = self.unholdable_picks[-1]
+            held = self._unholdable(seen, pick["contact"])
+            if held is not None:
                 self.left_out_last_look.append(
                     f"{name}: the cup could not hold it still there ({held['still_load_n']} N "
                     f"> {held['limit_n']} N, cup tilted {held['tilt_deg']} deg)")
@@ -1406,28 +1407,27 @@ class BinTransferProgram:
             return allowed[0]
         return None
 
-    def _holdable(self, seen, contact_world: np.ndarray) -> bool:
-        """Whether the cup, sealed at ``contact_world``, can hold ``seen`` still with the share
-        of its holding force ``max_still_load_share`` (an uncatalogued object: yes). A pick
-        left out is recorded in ``unholdable_picks``."""
+    def _unholdable(self, seen, contact_world: np.ndarray) -> dict | None:
+        """Where the cup, sealed at ``contact_world``, could not hold ``seen`` still with the
+        share of its holding force ``max_still_load_share``: the record of that pick, also kept
+        in ``unholdable_picks``. None where it could (an uncatalogued object too)."""
         load_n = self._still_load_n(seen, contact_world)
         limit_n = self.settings.max_still_load_share * self.settings.cup_holding_force_n
         if load_n is None or load_n <= limit_n:
-            return True
-        self.unholdable_picks.append({
-            "t_s": self.io.now_s(), "object_name": seen.name, "still_load_n": round(load_n, 1),
-            "limit_n": round(limit_n, 1),
-            "tilt_deg": round(float(np.degrees(np.arccos(np.clip(
-                -contact_world[2, 2], -1.0, 1.0)))), 1)})
-        return False
+            return None
+        held = {"t_s": self.io.now_s(), "object_name": seen.name,
+                "still_load_n": round(load_n, 1), "limit_n": round(limit_n, 1),
+                "tilt_deg": round(tilt_from_down_deg(contact_world), 1)}
+        self.unholdable_picks.append(held)
+        return held
 
     def _still_load_n(self, seen, contact_world: np.ndarray) -> float | None:
         """grasp.still_load_n of ``seen`` sealed at ``contact_world`` (None: not catalogued)."""
         mass_kg = dict(self.settings.object_masses_kg).get(seen.name) if seen else None
         if mass_kg is None:
             return None
-        up_in_tool = np.asarray(contact_world, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-        return still_load_n(mass_kg, centre_in_tool(seen, contact_world), up_in_tool,
+        return still_load_n(mass_kg, centre_in_tool(seen, contact_world),
+                            world_up_in_tool(contact_world),
                             self.settings.cup_radius_m, self.settings.cup_shear_friction)
 
     def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0,
