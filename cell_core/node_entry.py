@@ -13,10 +13,13 @@ It also sets OpenBLAS to one thread (unless the environment says otherwise) befo
 imported. The cell runs four processes on a few cores; OpenBLAS's own threads then wait for
 each other: one (307200, 3) @ (3, 3) product took 68 ms with two threads on this 2-core
 machine under load, and 2.4 ms with one.
+
+A fatal signal in a native library prints the Python stacks to the node's log (faulthandler).
 """
 
 from __future__ import annotations
 
+import faulthandler
 import importlib
 import os
 import signal
@@ -36,6 +39,10 @@ def start(node: str) -> int:
     if node not in NODES:
         raise SystemExit(f"cell_core.node_entry: unknown node {node!r}; nodes: {', '.join(NODES)}")
     signal.signal(signal.SIGINT, _stopped_while_starting)
+    # A fatal signal (SIGSEGV, SIGABRT, SIGBUS, SIGFPE, SIGILL) in a native library — during
+    # the imports too — prints every thread's Python stack to stderr (the node's log) before
+    # the process dies, instead of leaving an empty log.
+    faulthandler.enable(all_threads=True)
     for name, value in BLAS_THREADS.items():
         os.environ.setdefault(name, value)
     module = importlib.import_module(f"{node}.node")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 
 MARKS = (b"cell_core.node_entry", b"multiprocessing.spawn", b"cell_launcher.")
 
@@ -26,6 +27,24 @@ def cell_processes(domain_id: int, marks=MARKS) -> list[int]:
         if in_domain and any(mark in command for mark in marks):
             found.append(int(entry))
     return found
+
+
+def left_running(domain_id: int, grace_s: float = 2.0) -> dict[int, str]:
+    """The cell's processes still running in ``domain_id`` ``grace_s`` after they were all
+    stopped, by PID with their command lines. A process killed by its group's SIGKILL (a
+    worker whose node had exited) takes a moment to leave /proc on a loaded machine; one
+    still there after the grace is left over."""
+    deadline = time.monotonic() + grace_s
+    while (found := cell_processes(domain_id)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    commands = {}
+    for pid in found:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as stream:
+                commands[pid] = stream.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue  # gone since
+    return commands
 
 
 def node_processes(domain_id: int) -> list[int]:

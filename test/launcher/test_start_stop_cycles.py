@@ -11,7 +11,7 @@ import signal
 import time
 
 import pytest
-from process_scan import cell_processes
+from process_scan import left_running
 
 from cell_core.node_graph import read_node_graph
 from cell_launcher.processes import NodeProcesses
@@ -52,7 +52,8 @@ def test_whole_graph_starts_and_stops_cleanly_many_times(ros_context, domain_id,
                 deadline = time.monotonic() + UP_TIMEOUT_S
                 while not expected <= _graph_names(probe):
                     dead = [n for n, p in nodes.items() if not p.alive()]
-                    assert not dead, (cycle, dead, nodes[dead[0]].output()[-2000:])
+                    assert not dead, (cycle, dead, nodes[dead[0]].popen.returncode,
+                                      nodes[dead[0]].output()[-2000:])
                     assert time.monotonic() < deadline, (cycle, "not all up",
                                                           _graph_names(probe))
                     time.sleep(0.1)
@@ -79,7 +80,8 @@ def test_whole_graph_starts_and_stops_cleanly_many_times(ros_context, domain_id,
                         print(f"--- {name}, cycle {cycle}: the whole log ---\n{process.output()}")
                     assert code == 0, (cycle, name, code, process.output()[-2000:])
                     slowest[name] = max(slowest.get(name, 0.0), time.monotonic() - asked)
-            assert cell_processes(domain_id) == [], f"cycle {cycle}: a process was left"
+            left = left_running(domain_id)
+            assert not left, f"cycle {cycle}: processes left running: {left}"
     finally:
         probe.destroy_node()
     print(f"{CYCLES} cycles; slowest clean exit per node [s]: "
