@@ -58,8 +58,7 @@ def solve(kinematics: ArmKinematics, tool_pose_world: np.ndarray, seed_rad: np.n
         if (np.linalg.norm(error[:3]) < settings.position_tolerance_m
                 and np.linalg.norm(error[3:]) < settings.orientation_tolerance_rad):
             return q
-        # dq = J^T (J J^T + lambda^2 I)^-1 e  (Nakamura & Hanafusa / Wampler damping)
-        step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping_sq * np.eye(6), error)
+        step = _limited_step(jacobian, error, q, lower_rad, upper_rad, damping_sq)
         largest = np.max(np.abs(step))
         if largest > settings.max_step_rad:
             step *= settings.max_step_rad / largest
@@ -70,6 +69,26 @@ def solve(kinematics: ArmKinematics, tool_pose_world: np.ndarray, seed_rad: np.n
         f"{np.degrees(np.linalg.norm(error[3:])):.2f} deg from the pose (out of reach, or only "
         "reachable beyond a joint limit)",
         float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:])))
+
+
+def _limited_step(jacobian: np.ndarray, error: np.ndarray, q: np.ndarray,
+                  lower_rad: np.ndarray, upper_rad: np.ndarray, damping_sq: float) -> np.ndarray:
+    """The damped least-squares step ``dq = J^T (J J^T + lambda^2 I)^-1 e`` (Nakamura &
+    Hanafusa / Wampler damping), with the joints that stand at a limit and would be driven
+    past it held there: their columns of J are dropped and the step solved again by the
+    others (the clamping loop of joint-limit-aware DLS). Clipping the full step instead left
+    the solver pushing the blocked joint into its limit for ever, with the redundant arm's
+    other joints never asked to make up for it: 1 mm and 0.09 deg short after 100 iterations
+    where a pose with the joint at its limit exists (descends refused as out of reach)."""
+    free = np.ones(len(q), dtype=bool)
+    regularizer = damping_sq * np.eye(jacobian.shape[0])
+    while True:
+        used = jacobian * free
+        step = used.T @ np.linalg.solve(used @ used.T + regularizer, error)
+        blocked = free & (((q <= lower_rad) & (step < 0.0)) | ((q >= upper_rad) & (step > 0.0)))
+        if not blocked.any():
+            return step
+        free &= ~blocked
 
 
 def solve_with_restarts(kinematics: ArmKinematics, tool_pose_world: np.ndarray,

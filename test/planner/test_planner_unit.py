@@ -111,6 +111,35 @@ def test_ik_round_trips(scene):
     assert solved == 30
 
 
+def test_ik_holds_a_joint_at_its_limit_and_reaches_the_pose_with_the_others(scene):
+    """Poses a few mm past where one joint meets its limit, from a seed just inside it: the
+    7-joint arm reaches most of them with that joint held at its limit. Clipping the full
+    step instead left the solver short by up to a few mm (59 of these 100 solved; now 79)."""
+    from planner_node.cartesian import IK_STEP_SETTINGS
+
+    rng = np.random.default_rng(0)
+    home = np.array(scene.arm.home_positions_rad)
+    lower, upper = scene.lower_rad, scene.upper_rad
+    solved = 0
+    for _ in range(100):
+        q_limit = np.clip(home + rng.uniform(-1.2, 1.2, 7), lower, upper)
+        joint = rng.integers(0, 7)
+        q_limit[joint] = upper[joint] if rng.random() < 0.5 else lower[joint]
+        seed = q_limit + rng.normal(0.0, 0.03, 7)
+        seed[joint] = q_limit[joint] - np.sign(q_limit[joint]) * 0.02
+        target = scene.kinematics.tool_pose_world(q_limit)
+        target[:3, 3] += rng.normal(0.0, 0.003, 3)
+        try:
+            q = solve(scene.kinematics, target, np.clip(seed, lower, upper), lower, upper,
+                      IK_STEP_SETTINGS)
+        except IkFailure:
+            continue
+        solved += 1
+        assert scene.within_limits(q)
+        assert np.linalg.norm(scene.kinematics.tool_pose_world(q)[:3, 3] - target[:3, 3]) < 1e-5
+    assert solved >= 70, solved
+
+
 def test_ik_says_why_it_fails(scene):
     home = np.array(scene.arm.home_positions_rad)
     with pytest.raises(IkFailure, match="did not converge"):
