@@ -96,6 +96,9 @@ POSTURE_RAD = 0.003  # a move planned to end this close to a named configuration
 PUT_BACK_SPEED = 0.3  # of the joint limits: lowering an object nobody measured into contact
 RISE_FIRST_BELOW_M = 0.02  # holding at a restart with the cup this far below above_source:
 # rise straight up before the move that carries the held envelope
+# A descend that starts this near above_source switches the suction on at its start; one from
+# farther (an approach from over the target slot) where it passes above_source [m].
+SUCTION_ON_NEAR_M = 0.05
 
 
 class _NotLowered:
@@ -641,7 +644,9 @@ class BinTransferProgram:
             chosen: list[PlaceChoice] = []
             transfer_key = None  # a raised lift's transfer starts where that lift ends
             self._enter(Phase.DESCEND, record)
-            io.set_suction(True)
+            suction_after_s = self._suction_on_after_s(descend, above_source)
+            if not suction_after_s:
+                io.set_suction(True)
             # Room kept on the target's floor for the largest object still in the source bin,
             # as this pick's look saw it (the held object left out).
             keep_free_m = largest_footprint_m(
@@ -655,10 +660,13 @@ class BinTransferProgram:
                 started = io.now_s()
                 choose()
                 self._record_wait(record, "planning placement", started)
-            meanwhile = functools.partial(
-                self._while_descending, choose, lifts, lift_path, pace,
-                io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s) \
-                if settings.mode == "async" else None
+            if settings.mode == "async":
+                meanwhile = functools.partial(
+                    self._while_descending, choose, lifts, lift_path, pace,
+                    io.now_s() + LIFT_VERDICT_SHARE * descend.duration_s, suction_after_s)
+            else:
+                meanwhile = functools.partial(self._suction_on_into, suction_after_s) \
+                    if suction_after_s else None
             try:
                 at_contact = self._execute_into_contact(descend, "descend", record,
                                                         meanwhile=meanwhile)
@@ -1451,10 +1459,29 @@ class BinTransferProgram:
                 "pre": along_tool_z(contact, -self.settings.approach_m), "up": up}
 
     def _while_descending(self, choose, lifts: list, lift_path, pace: str,
-                          until_s: float) -> None:
+                          until_s: float, suction_after_s: float = 0.0) -> None:
+        started_s = self.io.now_s()  # the descend is under way
         if choose is not None:
             choose()
+        if suction_after_s:
+            self._suction_on_into(suction_after_s, started_s)
         lifts.extend(self._lifts_without_held(lifts, lift_path, pace, until_s))
+
+    def _suction_on_after_s(self, descend, above_source) -> float:
+        """How long into ``descend`` the suction goes on (``suction_on_after_s``)."""
+        path_q = getattr(descend, "path_q", None)
+        if path_q is None or len(path_q) < 2:
+            return 0.0
+        times_s = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                   for p in descend.msg.points]
+        tips_world = np.array([self.io.tool_pose(q)[:3, 3] for q in path_q])
+        return suction_on_after_s(times_s, tips_world, self.io.tool_pose(above_source)[:3, 3])
+
+    def _suction_on_into(self, after_s: float, started_s: float | None = None) -> None:
+        """The suction on ``after_s`` into a move begun at ``started_s`` (None: now)."""
+        io = self.io
+        io.wait_until((io.now_s() if started_s is None else started_s) + after_s)
+        io.set_suction(True)
 
     def _lifts_without_held(self, lifts, lift_path, pace: str, until_s: float) -> list:
         """While the arm descends: once the first lift planned with the held body is refused
@@ -1518,6 +1545,22 @@ class BinTransferProgram:
         """The option that rounds the corner just above the pick (approach and lift)."""
         blend_m = self.settings.corner_blend_m
         return f";blend_m={blend_m:.4f}" if blend_m > 0.0 else ""
+
+
+def suction_on_after_s(times_s, tips_world, above_source_xyz_world,
+                       near_m: float = SUCTION_ON_NEAR_M) -> float:
+    """How long into a descend (its points' times ``times_s`` [s], the tool's positions there
+    ``tips_world`` (N, 3) [m]) the suction goes on: at its start where it starts within
+    ``near_m`` of above_source; otherwise where its path comes nearest above_source, as an
+    approach from over the target slot does on its way. Switched on over the target, at the
+    approach's start, the cup caught the object it had just let go on a high pile there
+    (0.5 s after the release), dragged it to the source bin at 276 N and knocked another out
+    of the target bin (once in the 1000-pick soak at f424709)."""
+    distances_m = np.linalg.norm(np.asarray(tips_world, dtype=float)
+                                 - np.asarray(above_source_xyz_world, dtype=float), axis=1)
+    if distances_m[0] <= near_m:
+        return 0.0
+    return float(times_s[int(np.argmin(distances_m))])
 
 
 def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:

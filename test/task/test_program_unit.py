@@ -1243,3 +1243,51 @@ def test_the_look_during_a_transfer_is_timed_from_where_the_driver_began_it():
     assert io.looks == [("source", pytest.approx(10.53))]  # not 10.45: from the start
     assert task.start_lags_s == [pytest.approx(0.08)]
     assert task.motion_intervals == [(10.0, pytest.approx(11.28), "transfer")]
+
+
+def test_the_suction_goes_on_over_the_source_bin_not_over_the_target_just_let_go():
+    """A descend from above_source: on at its start. An approach from over the target slot:
+    on where it passes above_source, not over the object just let go on the target's pile."""
+    from task_node.program import SUCTION_ON_NEAR_M, suction_on_after_s
+
+    above_source = np.array([0.6, 0.0, 0.5])
+    times_s = np.linspace(0.0, 2.0, 11)
+    down = [above_source + [0.0, 0.0, -0.04 * k] for k in range(11)]
+    assert suction_on_after_s(times_s, down, above_source) == 0.0
+    # over the target at y = -0.6 (its pile up to 0.45 m), round to above_source, then down
+    approach = [np.array([0.6 * np.sin(a), -0.6 * np.cos(a), 0.5]) for a in
+                np.linspace(0.0, np.pi / 2, 7)] + [above_source + [0, 0, -0.05 * k]
+                                                    for k in (1, 2, 3, 4)]
+    approach[6] = above_source + [0.0, 0.0, 0.002]
+    assert suction_on_after_s(times_s, approach, above_source) == pytest.approx(1.2)
+    # within SUCTION_ON_NEAR_M of above_source at its start counts as starting there
+    near = [above_source + [SUCTION_ON_NEAR_M - 0.001, 0, 0]] + approach[7:]
+    assert suction_on_after_s(times_s[:5], near, above_source) == 0.0
+
+
+def test_while_descending_the_suction_goes_on_after_the_placement_choice_at_its_time():
+    class DescendIo(ClockIo):
+        def __init__(self):
+            super().__init__({"lift": 0.05})
+            self.suction = []
+
+        def set_suction(self, on):
+            self.suction.append((on, self.time_s))
+
+    io = DescendIo()
+    task = BinTransferProgram(io, TaskSettings(mode="async"))
+    chosen = []
+
+    def choose():
+        chosen.append(io.time_s)
+        io.time_s += 0.1  # the choice takes 0.1 s
+
+    io.time_s = 3.0  # the descend started then
+    lifts = [(np.zeros(7), "lift", True)]
+    task._while_descending(choose, lifts, [], "", until_s=3.4, suction_after_s=1.2)
+    assert chosen == [3.0]
+    assert io.suction == [(True, pytest.approx(4.2))]  # 1.2 s into the move, not at 3.1 s
+    assert len(lifts) == 1  # the lift with the held body was not refused: nothing added
+    io.suction.clear()
+    task._while_descending(None, lifts, [], "", until_s=3.4)
+    assert io.suction == []  # on at the descend's start (by the caller): not again
