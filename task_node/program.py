@@ -97,7 +97,7 @@ PUT_BACK_SPEED = 0.3  # of the joint limits: lowering an object nobody measured 
 RISE_FIRST_BELOW_M = 0.02  # holding at a restart with the cup this far below above_source:
 # rise straight up before the move that carries the held envelope
 # A descend that starts this near above_source switches the suction on at its start; one from
-# farther (an approach from over the target slot) where it passes above_source [m].
+# farther (an approach from over the target slot) once it is half as far from there [m].
 SUCTION_ON_NEAR_M = 0.05
 
 
@@ -1551,16 +1551,19 @@ def suction_on_after_s(times_s, tips_world, above_source_xyz_world,
                        near_m: float = SUCTION_ON_NEAR_M) -> float:
     """How long into a descend (its points' times ``times_s`` [s], the tool's positions there
     ``tips_world`` (N, 3) [m]) the suction goes on: at its start where it starts within
-    ``near_m`` of above_source; otherwise where its path comes nearest above_source, as an
-    approach from over the target slot does on its way. Switched on over the target, at the
-    approach's start, the cup caught the object it had just let go on a high pile there
-    (0.5 s after the release), dragged it to the source bin at 276 N and knocked another out
-    of the target bin (once in the 1000-pick soak at f424709)."""
+    ``near_m`` of above_source; otherwise (an approach from over the target slot) at its first
+    point half as far from above_source as its start, out over the bins' gap, with the rest of
+    the approach to build the vacuum. Switched on over the target, at the approach's start,
+    the cup caught the object it had just let go on a high pile there (0.5 s after the
+    release), dragged it to the source bin at 276 N and knocked another out of the target
+    bin (once in the 1000-pick soak at f424709)."""
     distances_m = np.linalg.norm(np.asarray(tips_world, dtype=float)
                                  - np.asarray(above_source_xyz_world, dtype=float), axis=1)
     if distances_m[0] <= near_m:
         return 0.0
-    return float(times_s[int(np.argmin(distances_m))])
+    halfway = np.flatnonzero(distances_m <= 0.5 * distances_m[0])
+    index = int(halfway[0]) if len(halfway) else int(np.argmin(distances_m))
+    return float(times_s[index])
 
 
 def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:

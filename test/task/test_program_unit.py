@@ -1247,22 +1247,23 @@ def test_the_look_during_a_transfer_is_timed_from_where_the_driver_began_it():
 
 def test_the_suction_goes_on_over_the_source_bin_not_over_the_target_just_let_go():
     """A descend from above_source: on at its start. An approach from over the target slot:
-    on where it passes above_source, not over the object just let go on the target's pile."""
+    on once it is half as far from above_source, not over the object just let go there."""
     from task_node.program import SUCTION_ON_NEAR_M, suction_on_after_s
 
     above_source = np.array([0.6, 0.0, 0.5])
     times_s = np.linspace(0.0, 2.0, 11)
     down = [above_source + [0.0, 0.0, -0.04 * k] for k in range(11)]
     assert suction_on_after_s(times_s, down, above_source) == 0.0
-    # over the target at y = -0.6 (its pile up to 0.45 m), round to above_source, then down
-    approach = [np.array([0.6 * np.sin(a), -0.6 * np.cos(a), 0.5]) for a in
-                np.linspace(0.0, np.pi / 2, 7)] + [above_source + [0, 0, -0.05 * k]
-                                                    for k in (1, 2, 3, 4)]
-    approach[6] = above_source + [0.0, 0.0, 0.002]
-    assert suction_on_after_s(times_s, approach, above_source) == pytest.approx(1.2)
+    # over the target 0.8 m away in y, across to the source bin, then down into it
+    approach = [above_source + [0.0, -0.8 + 0.16 * k, 0.0] for k in range(6)] + \
+        [above_source + [0.0, 0.0, -0.05 * k] for k in (1, 2, 3, 4, 5)]
+    assert suction_on_after_s(times_s, approach, above_source) == pytest.approx(0.6)  # y -0.32
     # within SUCTION_ON_NEAR_M of above_source at its start counts as starting there
-    near = [above_source + [SUCTION_ON_NEAR_M - 0.001, 0, 0]] + approach[7:]
-    assert suction_on_after_s(times_s[:5], near, above_source) == 0.0
+    near = [above_source + [SUCTION_ON_NEAR_M - 0.001, 0, 0]] + approach[6:]
+    assert suction_on_after_s(times_s[:6], near, above_source) == 0.0
+    # never half as near (a short hop): where it comes nearest
+    hop = [above_source + [0.0, -0.2 + 0.05 * k, -0.1 * k] for k in range(4)]
+    assert suction_on_after_s(times_s[:4], hop, above_source) == pytest.approx(0.2)
 
 
 def test_while_descending_the_suction_goes_on_after_the_placement_choice_at_its_time():
