@@ -45,6 +45,7 @@ from planner_node.requests import (
     START_CURRENT,
     RequestError,
     RequestPairer,
+    describe_request,
     parse_options,
 )
 
@@ -284,7 +285,8 @@ class PlannerNode(Node):
         except (RequestError, PlanningFailed) as error:
             self._publish_failure(key, kind, getattr(error, "reason", str(error)),
                                   time.perf_counter() - received,
-                                  getattr(error, "fraction", 0.0))
+                                  getattr(error, "fraction", 0.0),
+                                  request=(start, goal_or_poses))
             return
         self._publish_result(key, kind, result, time.perf_counter() - received)
 
@@ -330,8 +332,14 @@ class PlannerNode(Node):
                 "fraction": "1.0", "reason": ""})))
 
     def _publish_failure(self, key: str, kind: str, reason: str, total_s: float = 0.0,
-                         fraction: float = 0.0) -> None:
-        self.get_logger().warning(f"request {key} ({kind}) failed: {reason}")
+                         fraction: float = 0.0, request=None) -> None:
+        asked = ""
+        if request is not None:
+            try:
+                asked = f" [{describe_request(*request, kind)}]"
+            except (TypeError, ValueError, IndexError):  # a malformed request: its reason says
+                asked = ""
+        self.get_logger().warning(f"request {key} ({kind}) failed: {reason}{asked}")
         self._status_pub.publish(DiagnosticStatus(
             level=DiagnosticStatus.ERROR, name="planner_node/request", hardware_id=key,
             message=reason, values=key_values({

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from cell_core.errors import CellError
 
 HELD_NONE = "none"
@@ -74,6 +76,22 @@ def _number(values: dict, key: str, default, in_range, range_text: str):
     if not math.isfinite(number) or not in_range(number):
         raise RequestError(f"{key}={values[key]!r} is not a number in {range_text}")
     return number
+
+
+def describe_request(start_rad, goal_or_poses, kind: str) -> str:
+    """What a request asked for, in one line for the log of its failure: the start [rad], and
+    a joint goal [rad] or each waypoint's tool position [m] and tilt from straight down [deg],
+    so a refused descend can be planned again offline from the log alone."""
+    start = "start [rad] " + ", ".join(f"{v:.4f}" for v in np.asarray(start_rad, dtype=float))
+    if kind == "joint":
+        goal = ", ".join(f"{v:.4f}" for v in np.asarray(goal_or_poses, dtype=float))
+        return f"{start}; goal [rad] {goal}"
+    waypoints = []
+    for pose in goal_or_poses:
+        pose = np.asarray(pose, dtype=float)
+        tilt_deg = math.degrees(math.acos(float(np.clip(-pose[2, 2], -1.0, 1.0))))
+        waypoints.append("({:.4f}, {:.4f}, {:.4f}) tilt {:.1f}".format(*pose[:3, 3], tilt_deg))
+    return f"{start}; waypoints [m, deg] " + "; ".join(waypoints)
 
 
 class RequestPairer:

@@ -27,7 +27,7 @@ from planner_node.planner import (
     PlanningFailed,
 )
 from planner_node.planning_scene import PlanningScene
-from planner_node.requests import RequestError, RequestPairer, parse_options
+from planner_node.requests import RequestError, RequestPairer, describe_request, parse_options
 from planner_node.time_parameterization import densify, time_optimal
 
 SMALL_LIBRARY = LibrarySettings(grid_points_per_bin=1, clearance_m=0.03, rrt_star_budget_s=0.5,
@@ -754,3 +754,18 @@ def test_held_shapes_are_made_once_and_the_world_is_rebuilt_past_the_bound(cell)
         assert scene.is_valid(home) == (not scene.collisions(home))
     finally:
         scene.close()
+
+
+def test_a_failed_request_is_described_well_enough_to_plan_it_again_offline():
+    down = np.eye(4)
+    down[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    down[:3, 3] = (0.61234, -0.03, 0.2)
+    tilted = down.copy()
+    tilted[:3, :3] = Rotation.from_euler("x", 30, degrees=True).as_matrix() @ down[:3, :3]
+    text = describe_request(np.array([0.1, -0.25, 0, 1, 0, 0, 0.5]), [down, tilted],
+                            "cartesian")
+    assert text == ("start [rad] 0.1000, -0.2500, 0.0000, 1.0000, 0.0000, 0.0000, 0.5000; "
+                    "waypoints [m, deg] (0.6123, -0.0300, 0.2000) tilt 0.0; "
+                    "(0.6123, -0.0300, 0.2000) tilt 30.0")
+    assert describe_request([0.0, 1.5], [0.25, -1.0], "joint") == \
+        "start [rad] 0.0000, 1.5000; goal [rad] 0.2500, -1.0000"
