@@ -27,6 +27,7 @@ from cell_core.description import BinPose, CellDescription
 from cell_core.errors import CellError
 from planner_node.blending import round_corners
 from planner_node.cartesian import straight_line_path
+from planner_node.inverse_kinematics import IkFailure, solve_with_restarts
 from planner_node.motion_library import LibrarySettings, MotionLibrary, build_library
 from planner_node.ompl_adapter import NoPathFound, plan_joint_path
 from planner_node.planning_scene import AttachedBody, PlanningScene, sliding_on
@@ -485,11 +486,28 @@ class MotionPlanner:
                 f"{line.stop_reason}", fraction=line.fraction)
         return line
 
+    def _ik_posture(self, pose_world: np.ndarray, seed_rad: np.ndarray, why: str) -> np.ndarray:
+        """A collision-free configuration (at the collision padding) with the tool at
+        ``pose_world``, the IK solution nearest ``seed_rad`` over random restarts; ``why`` no
+        straight line got there is the failure's reason where there is none."""
+        scene = self.scene
+        padding_m = self.settings.collision_padding_m
+        try:
+            return solve_with_restarts(
+                scene.kinematics, pose_world, seed_rad, scene.lower_rad, scene.upper_rad,
+                is_valid=lambda q: scene.is_valid(q, padding_m))
+        except IkFailure as failure:
+            raise PlanningFailed(f"{why}; nor any other posture: {failure.reason}",
+                                 fraction=0.0) from failure
+
     def _joint_move_onto(self, start: np.ndarray, pose_world: np.ndarray,
                          request: CartesianRequest) -> np.ndarray:
         """The joint move of ``via`` (its waypoints, untimed): from ``start`` to the
         configuration the straight tool line from the named configuration reaches
-        ``pose_world`` in, the tool never below that pose on the way."""
+        ``pose_world`` in, the tool never below that pose on the way. Where that line cannot
+        reach it (a joint at its limit or a jump on the way), to the collision-free IK
+        solution nearest where the line stopped: the pose itself may be reachable in another
+        posture of the redundant arm (``ik_posture``)."""
         configurations = self.library.configurations if self.library is not None else {}
         if request.via not in configurations:
             raise PlanningFailed(f"via={request.via!r} is not a named configuration "
@@ -502,10 +520,11 @@ class MotionPlanner:
             self.settings.cartesian_step_m, self.settings.cartesian_step_rad,
             self.settings.cartesian_max_joint_step_rad, padding_m=0.0)
         if lead_in.fraction < 1.0:
-            raise PlanningFailed(f"the line from {request.via} to the first waypoint achieved "
-                                 f"{100 * lead_in.fraction:.1f} %: {lead_in.stop_reason}",
-                                 fraction=0.0)
-        goal = lead_in.positions_rad[-1]
+            goal = self._ik_posture(pose_world, lead_in.positions_rad[-1], (
+                f"the line from {request.via} to the first waypoint achieved "
+                f"{100 * lead_in.fraction:.1f} %: {lead_in.stop_reason}"))
+        else:
+            goal = lead_in.positions_rad[-1]
         self._check_configuration(goal, "the first waypoint's configuration",
                                   self.settings.collision_padding_m)
         lowest_z_m = float(pose_world[2, 3]) - 1e-3

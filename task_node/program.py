@@ -78,6 +78,7 @@ YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot 
 TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.tool_link_names)
 UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blocked or unreachable
 OUT_OF_REACH = "IK did not converge"  # ... and where IK found no pose on it (a joint limit)
+JOINT_JUMP = "joint jump"  # ... or where its IK jumped (a singularity or a joint limit)
 # A placed object's bottom this far above the pile under it: the lowering runs at full speed,
 # and a pile higher than seen by more than this is hit at up to 1 m/s, which sent lying cans
 # out of the bin (4 cm: a drop that keeps them in).
@@ -585,7 +586,8 @@ class BinTransferProgram:
             else:
                 descend, record.descend_from = descend_key, approach_from
             if descend.failed:
-                descend, pick = self._descend_again(descend, pick, above_source, record)
+                descend, pick = self._descend_again(descend, pick, above_source, record,
+                                                    seen, detection)
             if descend.failed:
                 record.result = "plan_failed"
                 record.note = f"descend: {descend.reason}"
@@ -1518,11 +1520,13 @@ class BinTransferProgram:
                 best, best_m = path_q[a] + t * (path_q[a + 1] - path_q[a]), distance_m
         return best
 
-    def _descend_again(self, descend, pick, above_source, record):
+    def _descend_again(self, descend, pick, above_source, record, seen=None, detection=None):
         """After a descend that could not be planned: the cup turned about its axis where the
-        tool itself was in the way (``retry_turns_deg``), or the face approached closer to
-        vertical (``reach_tilt_relief_deg``) where the line ran out of the arm's reach.
-        Returns the last descend tried and its pick."""
+        tool itself was in the way (``retry_turns_deg``); where the line from above_source ran
+        into a joint limit or a jump, a joint move onto the pick's first waypoint in another
+        posture of the arm and straight down from there (the planner's ``via`` does that
+        where its line cannot), then the face approached closer to vertical
+        (``reach_tilt_relief_deg``). Returns the last descend tried and its pick."""
         settings = self.settings
         for turn_deg in retry_turns_deg(descend.reason):
             pick = self._pick_poses(pick["pose"], turn_deg)
@@ -1530,6 +1534,14 @@ class BinTransferProgram:
                                       "descend")
             if not descend.failed:
                 return descend, pick
+        if OUT_OF_REACH in descend.reason or JOINT_JUMP in descend.reason:
+            waypoints = self._approach_waypoints(pick, seen, detection) \
+                if detection is not None else [pick["pre"], pick["contact"]]
+            other_posture = self._wait_plan(self.io.plan_cartesian(
+                above_source, waypoints, f"start=planned;via=above_source{self._blend()}"),
+                record, "descend")
+            if not other_posture.failed:
+                return other_posture, pick
         if OUT_OF_REACH in descend.reason and \
                 settings.reach_tilt_relief_deg > settings.approach_tilt_relief_deg:
             pick = self._pick_poses(pick["pose"], relief_deg=settings.reach_tilt_relief_deg)

@@ -16,6 +16,7 @@ from cell_core.hermite import hermite_spline
 from cell_core.kinematics import ArmKinematics
 from cell_core.poses import matrix_from_xyz_rpy, transform_points
 from cell_core.robot_model import write_arm_with_tool_urdf
+from planner_node.cartesian import straight_line_path
 from planner_node.inverse_kinematics import IkFailure, solve, solve_with_restarts
 from planner_node.motion_library import LibrarySettings
 from planner_node.ompl_adapter import DIRECT, PlanningStopped, plan_joint_path
@@ -138,6 +139,31 @@ def test_ik_holds_a_joint_at_its_limit_and_reaches_the_pose_with_the_others(scen
         assert scene.within_limits(q)
         assert np.linalg.norm(scene.kinematics.tool_pose_world(q)[:3, 3] - target[:3, 3]) < 1e-5
     assert solved >= 70, solved
+
+
+def test_via_reaches_the_first_waypoint_in_another_posture_where_its_line_cannot(planner, cell):
+    """A face tilted 48 deg in the source bin: the straight line from above_source to just
+    above it jumps 7.7 deg in a joint between two IK steps. ``via=above_source`` reaches it
+    by a joint move in another posture of the arm instead, and goes straight down from there;
+    the refusal had said why the line failed."""
+    settings = planner.settings
+    above_source = planner.library.configurations["above_source"]
+    contact = np.eye(4)
+    contact[:3, :3] = Rotation.from_rotvec([-2.38407, -0.58564, 0.82722]).as_matrix()
+    contact[:3, 3] = (0.44015, -0.23126, 0.08018)
+    pre = contact.copy()
+    pre[:3, 3] -= 0.08 * contact[:3, 2]
+    line = straight_line_path(planner.scene, above_source, [pre, contact],
+                              settings.cartesian_step_m, settings.cartesian_step_rad,
+                              settings.cartesian_max_joint_step_rad)
+    assert line.fraction < 1.0 and "joint jump" in line.stop_reason, line.stop_reason
+    approach = planner.plan_cartesian(CartesianRequest(
+        cell.arm.joint_names, above_source, (pre, contact), via="above_source")).trajectory
+    kinematics = planner.scene.kinematics
+    np.testing.assert_allclose(approach.positions_rad[0], above_source, atol=1e-9)
+    np.testing.assert_allclose(kinematics.tool_pose_world(approach.positions_rad[-1]), contact,
+                               atol=2e-3)
+    assert planner.scene.within_limits(approach.positions_rad[-1])
 
 
 def test_ik_says_why_it_fails(scene):

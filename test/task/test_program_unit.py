@@ -886,12 +886,13 @@ def test_the_configuration_where_a_descend_meets_the_face_is_found_on_its_path()
 def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     """IK found no pose on the line (a joint limit): the face approached up to the seal's
     limit less a margin from its normal, once; a blocked line (a collision of the arm) is
-    not asked again, and a tool collision is tried with the cup turned as before."""
+    not asked again, and a tool collision is tried with the cup turned as before. Before the
+    relief, the same pick in another posture of the arm (a via request)."""
 
     class DescendIo(FakeIo):
         def __init__(self, reasons):
             super().__init__({})
-            self.reasons, self.asked = list(reasons), []
+            self.reasons, self.asked, self.options = list(reasons), [], []
 
         def named(self):
             return {"above_source": np.zeros(7)}
@@ -901,6 +902,7 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
 
         def plan_cartesian(self, start, poses, options):
             self.asked.append([np.asarray(p) for p in poses])
+            self.options.append(options)
             return f"descend{len(self.asked)}"
 
         def wait_plan(self, key, timeout_s):
@@ -929,8 +931,16 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     np.testing.assert_allclose(pick["up"][:3, :3], pick["contact"][:3, :3])
     failed = FakePlan("descend0", failed=True)
     failed.reason = out_of_reach
+    # First the same pick by a joint move onto it in another posture (via above_source)...
     descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
-    assert not descend.failed and len(io.asked) == 1
+    assert not descend.failed and len(io.asked) == 1 and again is pick
+    assert "via=above_source" in io.options[0]
+    np.testing.assert_allclose(io.asked[0][-1], pick["contact"])
+    # ... and where no posture reaches it either, the face closer to vertical, on the line.
+    io = DescendIo([out_of_reach, ""])
+    task = BinTransferProgram(io, settings)
+    descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
+    assert not descend.failed and len(io.asked) == 2 and "via=" not in io.options[1]
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
     unpressed = along_tool_z(again["contact"], -settings.press_m)
     np.testing.assert_allclose(unpressed[:3, 3], face[:3, 3])  # the same point
