@@ -66,6 +66,11 @@ def rotvec_from_rotation(rotation: np.ndarray) -> np.ndarray:
     return q[:3] * scale
 
 
+def tilt_from_down_deg(pose: np.ndarray) -> float:
+    """How far the pose's z axis (a tool's, or into a face) is from straight down [deg]."""
+    return float(np.degrees(np.arccos(np.clip(-pose[2, 2], -1.0, 1.0))))
+
+
 def invert(pose: np.ndarray) -> np.ndarray:
     """Inverse of a rigid transform."""
     inverse = np.eye(4)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cell_core.errors import CellError
+from cell_core.poses import tilt_from_down_deg
 
 HELD_NONE = "none"
 START_CURRENT = "current"
@@ -89,8 +90,8 @@ def describe_request(start_rad, goal_or_poses, kind: str) -> str:
     waypoints = []
     for pose in goal_or_poses:
         pose = np.asarray(pose, dtype=float)
-        tilt_deg = math.degrees(math.acos(float(np.clip(-pose[2, 2], -1.0, 1.0))))
-        waypoints.append("({:.4f}, {:.4f}, {:.4f}) tilt {:.1f}".format(*pose[:3, 3], tilt_deg))
+        waypoints.append("({:.4f}, {:.4f}, {:.4f}) tilt {:.1f}".format(
+            *pose[:3, 3], tilt_from_down_deg(pose)))
     return f"{start}; waypoints [m, deg] " + "; ".join(waypoints)
 
 

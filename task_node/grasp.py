@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from cell_core.poses import tilt_from_down_deg
+
 
 @dataclass(frozen=True)
 class SeenObject:
@@ -57,11 +59,6 @@ def toward_vertical(pose_world: np.ndarray, max_deg: float) -> np.ndarray:
     turned = pose_world.copy()
     turned[:3, :3] = turn.as_matrix() @ pose_world[:3, :3]
     return turned
-
-
-def tilt_from_down_deg(pose_world: np.ndarray) -> float:
-    """How far the pose's z axis (the tool's, or into a face) is from straight down [deg]."""
-    return float(np.degrees(np.arccos(np.clip(-pose_world[2, 2], -1.0, 1.0))))
 
 
 def world_up_in_tool(tool_pose_world: np.ndarray) -> np.ndarray:

@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cell_core.errors import CellError
+from cell_core.msg_to_numpy import time_to_seconds
+from cell_core.poses import tilt_from_down_deg
 from task_node.attempts import AttemptCounts
 from task_node.camera_view import clear_from_s
 from task_node.grasp import (
@@ -48,7 +50,6 @@ from task_node.grasp import (
     largest_footprint_m,
     object_at,
     still_load_n,
-    tilt_from_down_deg,
     tilted_from_walls,
     top_z_m,
     toward_vertical,
@@ -1132,7 +1133,7 @@ class BinTransferProgram:
         points = plan.msg.points if getattr(plan, "msg", None) is not None else []
         step = max(1, len(points) // VIEW_SAMPLES)
         samples = list(points[::step]) + ([points[-1]] if points else [])
-        times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in samples]
+        times = [time_to_seconds(p.time_from_start) for p in samples]
         seen = [self.io.in_view(np.array(p.positions, dtype=float), "source", held_box_m)
                 for p in samples]
         clear_s = clear_from_s(times, seen)
@@ -1474,8 +1475,7 @@ class BinTransferProgram:
         path_q = getattr(descend, "path_q", None)
         if path_q is None or len(path_q) < 2:
             return 0.0
-        times_s = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
-                   for p in descend.msg.points]
+        times_s = [time_to_seconds(p.time_from_start) for p in descend.msg.points]
         tips_world = np.array([self.io.tool_pose(q)[:3, 3] for q in path_q])
         return suction_on_after_s(times_s, tips_world, self.io.tool_pose(above_source)[:3, 3])
 
