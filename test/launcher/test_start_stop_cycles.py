@@ -19,6 +19,7 @@ from cell_launcher.processes import NodeProcesses
 CYCLES = int(os.environ.get("CELL_START_STOP_CYCLES", "50"))
 CLEAN_EXIT_S = 5.0
 UP_TIMEOUT_S = 90.0
+STACKS_WAIT_S = 1.0  # for a stuck node to print its stacks
 INTERPRETER_START_S = 0.5  # a process this young may not have installed any handler yet
 
 
@@ -71,6 +72,10 @@ def test_whole_graph_starts_and_stops_cleanly_many_times(ros_context, domain_id,
                     try:
                         code = process.popen.wait(timeout=left_s)
                     except Exception as error:  # noqa: BLE001 - reported with the log
+                        # Where it is stuck: every thread's stack to its log (faulthandler
+                        # on SIGUSR1, cell_core.node_main), then the whole log.
+                        os.kill(process.popen.pid, signal.SIGUSR1)
+                        time.sleep(STACKS_WAIT_S)
                         print(f"--- {name}, cycle {cycle}: the whole log ---\n{process.output()}")
                         raise AssertionError(
                             f"cycle {cycle} (stopped {delay_s} s after up): {name} did not exit "
