@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import queue
 import random
+import sys
 import threading
 import time
 
@@ -54,6 +55,9 @@ REQUESTS_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 JOINT_STATE_MAX_AGE_S = 0.5  # wall time since the last /joint_states for start=current checks
+# Longest a stop waits for the worker to finish what it is doing (a request's planning, one
+# RRT* run of the library build; both end on the stop) [s], within the 5 s a Ctrl-C is given.
+WORKER_STOP_WAIT_S = 3.0
 
 
 class PlannerNode(Node):
@@ -348,7 +352,10 @@ class PlannerNode(Node):
 
     def close(self) -> None:
         self._stop.set()
-        self._worker.join(timeout=5.0)
+        self._worker.join(timeout=WORKER_STOP_WAIT_S)
+        if self._worker.is_alive():  # a daemon thread: it ends with the process
+            print(f"[shutdown] the planner worker was still busy {WORKER_STOP_WAIT_S} s after "
+                  "the stop; leaving it", file=sys.stderr, flush=True)
 
 
 def main(args=None) -> int:
