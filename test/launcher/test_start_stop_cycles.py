@@ -73,7 +73,7 @@ def test_whole_graph_starts_and_stops_cleanly_many_times(ros_context, domain_id,
                         code = process.popen.wait(timeout=left_s)
                     except Exception as error:  # noqa: BLE001 - reported with the log
                         # Where it is stuck: every thread's stack to its log (faulthandler
-                        # on SIGUSR1, cell_core.node_main), then the whole log.
+                        # on SIGUSR1, cell_core.node_entry), then the whole log.
                         os.kill(process.popen.pid, signal.SIGUSR1)
                         time.sleep(STACKS_WAIT_S)
                         print(f"--- {name}, cycle {cycle}: the whole log ---\n{process.output()}")
