@@ -106,6 +106,18 @@ def pick_outcomes(runs: list[dict], top: int = 12) -> dict:
             "failure_details": dict(details.most_common(top))}
 
 
+def descend_retries(runs: list[dict]) -> dict:
+    """The descends a retry planned after the first was refused (the task's
+    ``descend_retry``: a cup turn, the other posture, the reach relief), by retry and by what
+    the attempt then ended in."""
+    retries: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    for run in runs:
+        for pick in run.get("picks", []):
+            if pick.get("descend_retry"):
+                retries[pick["descend_retry"]][pick.get("result") or "unfinished"] += 1
+    return {retry: dict(ended.most_common()) for retry, ended in sorted(retries.items())}
+
+
 def lag_summary(runs: list[dict]) -> dict:
     """Sim seconds from the task's start of a transfer (settling onto its first point, then
     sending) to the driver's start as the joint states show it (the look during the transfer
@@ -149,6 +161,7 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "rss_kb_final": final_kb,
         "rss_growth": growth,
         "pick_outcomes": outcomes,
+        "descends_planned_by_retry": descend_retries(runs),
         "transfer_start_lag_s": lag_summary(runs),
         "unrecovered_faults": len(task_failures) + len(exited),
         "task_failures": task_failures,

@@ -249,6 +249,9 @@ class PickRecord:
     carry_speed: float = 1.0  # share of the joint limits it was lifted, carried and lowered at
     lift_raise_m: float = 0.0  # how much higher than above the source bin its lift ended [m]
     descend_from: str = ""  # named configuration its descend started at
+    # which retry planned its descend after the first was refused (_descend_again): "cup
+    # turned <deg> deg", "other posture" or "reach relief"; "" where the first was planned
+    descend_retry: str = ""
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
 
@@ -1526,13 +1529,15 @@ class BinTransferProgram:
         into a joint limit or a jump, a joint move onto the pick's first waypoint in another
         posture of the arm and straight down from there (the planner's ``via`` does that
         where its line cannot), then the face approached closer to vertical
-        (``reach_tilt_relief_deg``). Returns the last descend tried and its pick."""
+        (``reach_tilt_relief_deg``). Returns the last descend tried and its pick; the retry
+        that planned it is kept in ``record.descend_retry``."""
         settings = self.settings
         for turn_deg in retry_turns_deg(descend.reason):
             pick = self._pick_poses(pick["pose"], turn_deg)
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")
             if not descend.failed:
+                record.descend_retry = f"cup turned {turn_deg:g} deg"
                 return descend, pick
         if OUT_OF_REACH in descend.reason or JOINT_JUMP in descend.reason:
             waypoints = self._approach_waypoints(pick, seen, detection) \
@@ -1541,12 +1546,15 @@ class BinTransferProgram:
                 above_source, waypoints, f"start=planned;via=above_source{self._blend()}"),
                 record, "descend")
             if not other_posture.failed:
+                record.descend_retry = "other posture"
                 return other_posture, pick
         if OUT_OF_REACH in descend.reason and \
                 settings.reach_tilt_relief_deg > settings.approach_tilt_relief_deg:
             pick = self._pick_poses(pick["pose"], relief_deg=settings.reach_tilt_relief_deg)
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")
+            if not descend.failed:
+                record.descend_retry = "reach relief"
         return descend, pick
 
     def _request_descend(self, above_source, pick):

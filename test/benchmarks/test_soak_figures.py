@@ -54,9 +54,24 @@ def test_growth_and_targets():
     assert figures["success_rate"] == pytest.approx(0.7)  # the target's figure counts all
     assert figures["descends_refused"] == 2  # by the planner, and not run by the driver
     assert figures["success_rate_of_descends"] == pytest.approx(7 / 8)
+    assert figures["descends_planned_by_retry"] == {}
     bad = soak_figures([run, dict(run, failed_attempts=5, stop_reason="failed: no lift")],
                        {"a": 100}, {"a": 111}, ["planner_node"])
     assert bad["unrecovered_faults"] == 2 and not any(bad["targets"].values())
+
+
+def test_descends_a_retry_planned_are_counted_by_retry_and_by_how_they_ended():
+    from benchmarks.bench_soak import descend_retries
+
+    picks = [{"result": "transferred", "descend_retry": ""},
+             {"result": "transferred", "descend_retry": "other posture"},
+             {"result": "no_seal", "descend_retry": "other posture"},
+             {"result": "transferred", "descend_retry": "reach relief"},
+             {"result": "plan_failed"}, {"result": None, "descend_retry": "cup turned 90 deg"}]
+    assert descend_retries([{"picks": picks}, {"picks": picks[1:2]}]) == {
+        "cup turned 90 deg": {"unfinished": 1},
+        "other posture": {"transferred": 2, "no_seal": 1},
+        "reach relief": {"transferred": 1}}
 
 
 def test_pick_outcomes_count_results_and_the_reasons_of_failures():

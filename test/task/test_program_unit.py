@@ -932,15 +932,18 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     failed = FakePlan("descend0", failed=True)
     failed.reason = out_of_reach
     # First the same pick by a joint move onto it in another posture (via above_source)...
-    descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
+    record = PickRecord(0)
+    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
     assert not descend.failed and len(io.asked) == 1 and again is pick
-    assert "via=above_source" in io.options[0]
+    assert "via=above_source" in io.options[0] and record.descend_retry == "other posture"
     np.testing.assert_allclose(io.asked[0][-1], pick["contact"])
     # ... and where no posture reaches it either, the face closer to vertical, on the line.
     io = DescendIo([out_of_reach, ""])
     task = BinTransferProgram(io, settings)
-    descend, again = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
+    record = PickRecord(0)
+    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
     assert not descend.failed and len(io.asked) == 2 and "via=" not in io.options[1]
+    assert record.descend_retry == "reach relief"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
     unpressed = along_tool_z(again["contact"], -settings.press_m)
     np.testing.assert_allclose(unpressed[:3, 3], face[:3, 3])  # the same point
@@ -949,15 +952,18 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     task = BinTransferProgram(io, settings)
     failed.reason = ("Cartesian path achieved 60.1 % of the line: waypoint 0: collision "
                      "lbr_iiwa_link_4 - source_bin (-1.0 mm)")
-    assert task._descend_again(failed, pick, np.zeros(7), PickRecordStub())[0] is failed
-    assert io.asked == []
+    record = PickRecord(0)
+    assert task._descend_again(failed, pick, np.zeros(7), record)[0] is failed
+    assert io.asked == [] and record.descend_retry == ""
     # The tool in the way: the cup turns, first 90 deg, and the first that plans is taken.
     io = DescendIo(["collision", ""])
     task = BinTransferProgram(io, settings)
     failed.reason = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
                      "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
-    descend, _ = task._descend_again(failed, pick, np.zeros(7), PickRecordStub())
+    record = PickRecord(0)
+    descend, _ = task._descend_again(failed, pick, np.zeros(7), record)
     assert not descend.failed and len(io.asked) == 2
+    assert record.descend_retry == "cup turned -90 deg"  # 90 collided, then -90 planned
 
 
 def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm_descends():
