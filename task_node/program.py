@@ -80,6 +80,11 @@ TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.too
 UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blocked or unreachable
 OUT_OF_REACH = "IK did not converge"  # ... and where IK found no pose on it (a joint limit)
 JOINT_JUMP = "joint jump"  # ... or where its IK jumped (a singularity or a joint limit)
+# Where the face approached closer to vertical (reach_tilt_relief_deg) is asked for: out of
+# reach, a jump (the same joint limit, met a step earlier), the tool against a wall (leaning
+# less toward it). Offline, on 300 random tilted faces over the source bin: of the 30 out of
+# reach it planned 19, of the 8 tool collisions 6; of a soak's 22 refused lines it planned 17.
+RELIEF_HELPS = (OUT_OF_REACH, JOINT_JUMP, TOOL_LINK_MARK)
 # A placed object's bottom this far above the pile under it: the lowering runs at full speed,
 # and a pile higher than seen by more than this is hit at up to 1 m/s, which sent lying cans
 # out of the bin (4 cm: a drop that keeps them in).
@@ -1528,9 +1533,10 @@ class BinTransferProgram:
         tool itself was in the way (``retry_turns_deg``); where the line from above_source ran
         into a joint limit or a jump, a joint move onto the pick's first waypoint in another
         posture of the arm and straight down from there (the planner's ``via`` does that
-        where its line cannot), then the face approached closer to vertical
-        (``reach_tilt_relief_deg``). Returns the last descend tried and its pick; the retry
-        that planned it is kept in ``record.descend_retry``."""
+        where its line cannot); then, for any of these refusals (``RELIEF_HELPS``), the face
+        approached closer to vertical (``reach_tilt_relief_deg``), where that changes the
+        pose. Returns the last descend tried and its pick; the retry that planned it is kept
+        in ``record.descend_retry``."""
         settings = self.settings
         for turn_deg in retry_turns_deg(descend.reason):
             pick = self._pick_poses(pick["pose"], turn_deg)
@@ -1548,9 +1554,12 @@ class BinTransferProgram:
             if not other_posture.failed:
                 record.descend_retry = "other posture"
                 return other_posture, pick
-        if OUT_OF_REACH in descend.reason and \
+        if any(mark in descend.reason for mark in RELIEF_HELPS) and \
                 settings.reach_tilt_relief_deg > settings.approach_tilt_relief_deg:
-            pick = self._pick_poses(pick["pose"], relief_deg=settings.reach_tilt_relief_deg)
+            relieved = self._pick_poses(pick["pose"], relief_deg=settings.reach_tilt_relief_deg)
+            if np.allclose(relieved["contact"], pick["contact"], atol=1e-6):
+                return descend, pick  # a face the usual relief made level: nothing changes
+            pick = relieved
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")
             if not descend.failed:

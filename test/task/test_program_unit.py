@@ -886,8 +886,9 @@ def test_the_configuration_where_a_descend_meets_the_face_is_found_on_its_path()
 def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     """IK found no pose on the line (a joint limit): the face approached up to the seal's
     limit less a margin from its normal, once; a blocked line (a collision of the arm) is
-    not asked again, and a tool collision is tried with the cup turned as before. Before the
-    relief, the same pick in another posture of the arm (a via request)."""
+    not asked again, and a tool collision is tried with the cup turned as before, then with
+    the relief. Before the relief, the same pick in another posture of the arm (a via
+    request) where the line met a joint limit or jumped."""
 
     class DescendIo(FakeIo):
         def __init__(self, reasons):
@@ -964,6 +965,36 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     descend, _ = task._descend_again(failed, pick, np.zeros(7), record)
     assert not descend.failed and len(io.asked) == 2
     assert record.descend_retry == "cup turned -90 deg"  # 90 collided, then -90 planned
+    # No turn clears it: the face closer to vertical, the tool leaning less toward the wall.
+    io = DescendIo([failed.reason] * 3 + [""])
+    task = BinTransferProgram(io, settings)
+    record = PickRecord(0)
+    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
+    assert not descend.failed and len(io.asked) == 4 and "via=" not in io.options[3]
+    assert record.descend_retry == "reach relief"
+    assert tilt_deg(again["contact"]) == pytest.approx(17.0)
+    # A joint jump (the same joint limit, a step earlier): the other posture, then the relief.
+    failed.reason = ("Cartesian path achieved 59.4 % of the line: waypoint 0: a 6.2 deg joint "
+                     "jump between IK steps (limit 5.7 deg; a singularity or a joint limit)")
+    io = DescendIo([failed.reason, ""])
+    task = BinTransferProgram(io, settings)
+    record = PickRecord(0)
+    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
+    assert not descend.failed and "via=above_source" in io.options[0]
+    assert "via=" not in io.options[1] and record.descend_retry == "reach relief"
+    assert tilt_deg(again["contact"]) == pytest.approx(17.0)
+    # A face the usual relief already made level: the relief would ask the same again.
+    level = np.diag([1.0, -1.0, -1.0, 1.0])
+    level[:3, :3] = Rotation.from_euler("x", 8, degrees=True).as_matrix() @ level[:3, :3]
+    level_pick = task._pick_poses(level)
+    assert tilt_deg(level_pick["contact"]) == pytest.approx(0.0, abs=1e-4)
+    failed.reason = out_of_reach
+    io = DescendIo([out_of_reach])
+    task = BinTransferProgram(io, settings)
+    record = PickRecord(0)
+    descend, again = task._descend_again(failed, level_pick, np.zeros(7), record)
+    assert descend.failed and len(io.asked) == 1 and "via=above_source" in io.options[0]
+    assert again is level_pick and record.descend_retry == ""
 
 
 def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm_descends():
