@@ -931,55 +931,48 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
                                [0.0, 0.0, settings.approach_m], atol=1e-12)
     np.testing.assert_allclose(pick["up"][:3, :3], pick["contact"][:3, :3])
     failed = FakePlan("descend0", failed=True)
-    failed.reason = out_of_reach
+
+    def retried(reason, answers, tried=pick):
+        """The retries after a descend refused for ``reason``, the planner answering each
+        with the next of ``answers`` ("": planned): the io, the record, the result."""
+        failed.reason = reason
+        io = DescendIo(answers)
+        record = PickRecord(0)
+        descend, again = BinTransferProgram(io, settings)._descend_again(
+            failed, tried, np.zeros(7), record)
+        return io, record, descend, again
+
     # First the same pick by a joint move onto it in another posture (via above_source)...
-    record = PickRecord(0)
-    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
+    io, record, descend, again = retried(out_of_reach, [""])
     assert not descend.failed and len(io.asked) == 1 and again is pick
     assert "via=above_source" in io.options[0] and record.descend_retry == "other posture"
     np.testing.assert_allclose(io.asked[0][-1], pick["contact"])
     # ... and where no posture reaches it either, the face closer to vertical, on the line.
-    io = DescendIo([out_of_reach, ""])
-    task = BinTransferProgram(io, settings)
-    record = PickRecord(0)
-    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
+    io, record, descend, again = retried(out_of_reach, [out_of_reach, ""])
     assert not descend.failed and len(io.asked) == 2 and "via=" not in io.options[1]
     assert record.descend_retry == "reach relief"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
     unpressed = along_tool_z(again["contact"], -settings.press_m)
     np.testing.assert_allclose(unpressed[:3, 3], face[:3, 3])  # the same point
     # A collision of the arm's own links: nothing more to try.
-    io = DescendIo([])
-    task = BinTransferProgram(io, settings)
-    failed.reason = ("Cartesian path achieved 60.1 % of the line: waypoint 0: collision "
-                     "lbr_iiwa_link_4 - source_bin (-1.0 mm)")
-    record = PickRecord(0)
-    assert task._descend_again(failed, pick, np.zeros(7), record)[0] is failed
-    assert io.asked == [] and record.descend_retry == ""
+    io, record, descend, _ = retried("Cartesian path achieved 60.1 % of the line: waypoint 0: "
+                                     "collision lbr_iiwa_link_4 - source_bin (-1.0 mm)", [])
+    assert descend is failed and io.asked == [] and record.descend_retry == ""
     # The tool in the way: the cup turns, first 90 deg, and the first that plans is taken.
-    io = DescendIo(["collision", ""])
-    task = BinTransferProgram(io, settings)
-    failed.reason = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
-                     "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
-    record = PickRecord(0)
-    descend, _ = task._descend_again(failed, pick, np.zeros(7), record)
+    tool_collision = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
+                      "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
+    io, record, descend, _ = retried(tool_collision, [tool_collision, ""])
     assert not descend.failed and len(io.asked) == 2
     assert record.descend_retry == "cup turned -90 deg"  # 90 collided, then -90 planned
     # No turn clears it: the face closer to vertical, the tool leaning less toward the wall.
-    io = DescendIo([failed.reason] * 3 + [""])
-    task = BinTransferProgram(io, settings)
-    record = PickRecord(0)
-    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
+    io, record, descend, again = retried(tool_collision, [tool_collision] * 3 + [""])
     assert not descend.failed and len(io.asked) == 4 and "via=" not in io.options[3]
     assert record.descend_retry == "reach relief"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
     # A joint jump (the same joint limit, a step earlier): the other posture, then the relief.
-    failed.reason = ("Cartesian path achieved 59.4 % of the line: waypoint 0: a 6.2 deg joint "
-                     "jump between IK steps (limit 5.7 deg; a singularity or a joint limit)")
-    io = DescendIo([failed.reason, ""])
-    task = BinTransferProgram(io, settings)
-    record = PickRecord(0)
-    descend, again = task._descend_again(failed, pick, np.zeros(7), record)
+    jump = ("Cartesian path achieved 59.4 % of the line: waypoint 0: a 6.2 deg joint jump "
+            "between IK steps (limit 5.7 deg; a singularity or a joint limit on the way)")
+    io, record, descend, again = retried(jump, [jump, ""])
     assert not descend.failed and "via=above_source" in io.options[0]
     assert "via=" not in io.options[1] and record.descend_retry == "reach relief"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
@@ -988,11 +981,7 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     level[:3, :3] = Rotation.from_euler("x", 8, degrees=True).as_matrix() @ level[:3, :3]
     level_pick = task._pick_poses(level)
     assert tilt_deg(level_pick["contact"]) == pytest.approx(0.0, abs=1e-4)
-    failed.reason = out_of_reach
-    io = DescendIo([out_of_reach])
-    task = BinTransferProgram(io, settings)
-    record = PickRecord(0)
-    descend, again = task._descend_again(failed, level_pick, np.zeros(7), record)
+    io, record, descend, again = retried(out_of_reach, [out_of_reach], level_pick)
     assert descend.failed and len(io.asked) == 1 and "via=above_source" in io.options[0]
     assert again is level_pick and record.descend_retry == ""
 
