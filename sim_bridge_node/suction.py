@@ -128,7 +128,8 @@ def seal_miss_text(miss: SealMiss, drops, tool: SuctionCupDescription) -> str:
     where = np.round(miss.tool_xyz_world, 3).tolist()
     head = f"suction on from sim {miss.since_s:.2f} to {miss.until_s:.2f} s without a seal"
     if best.body_id is None or miss.object_index is None:
-        return f"{head}: no lip ray reached an object"
+        return f"{head}: no lip ray reached an object; the lip centre at {where} m as the " \
+            "suction went off"
     name = drops[miss.object_index].model_name if miss.object_index < len(drops) else "?"
     if best.rays_on_body < 3:
         why = "too few to lay a plane through"
@@ -187,8 +188,11 @@ class SuctionGripper:
         if not on and self.suction_on and self._on_since_s is not None:
             best = self._best_probe or SealProbe(None, 0.0)
             index = None if best.body_id is None else self.world.object_index(best.body_id)
-            self.miss_log.append(SealMiss(self._on_since_s, self._now_s, best, index,
-                                          self._best_tool_xyz))
+            # No ray ever reached an object: where the cup is as the suction goes off (at the
+            # end of its descend), not where it was when the suction came on.
+            where = self._best_tool_xyz if best.body_id is not None else tuple(
+                float(v) for v in self.world.tool_pose_world()[:3, 3])
+            self.miss_log.append(SealMiss(self._on_since_s, self._now_s, best, index, where))
             self._on_since_s = None
         self.suction_on = on
         if not on:

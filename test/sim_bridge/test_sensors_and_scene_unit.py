@@ -135,6 +135,32 @@ def test_suction_on_and_off_without_a_seal_says_what_the_lip_found(cell, surface
     assert len(gripper.miss_log) == 1
 
 
+def test_a_suction_period_no_lip_ray_reached_says_where_the_cup_was_as_it_went_off(cell):
+    """Nothing under the lip the whole time (the cup came down where no object was): the
+    miss names where the cup ended, not where the suction came on."""
+    from sim_bridge_node.suction import SuctionGripper, seal_miss_text
+
+    class DescendingWorld(_RayWorld):
+        lip_z_m = 0.10
+
+        def tool_pose_world(self):
+            pose = super().tool_pose_world()
+            pose[2, 3] = self.lip_z_m
+            return pose
+
+    world = DescendingWorld(lambda x, y: np.nan)
+    gripper = SuctionGripper(world, cell.arm.end_effector, np.random.default_rng(0))
+    gripper.set_suction(True)
+    gripper.update(10.0, 1 / 240)
+    world.lip_z_m = 0.05  # the descend's end
+    gripper.update(10.0 + 1 / 240, 1 / 240)
+    gripper.set_suction(False)
+    (miss,) = gripper.miss_log
+    text = seal_miss_text(miss, [], cell.arm.end_effector)
+    assert "no lip ray reached an object" in text
+    assert "lip centre at [0.0, 0.0, 0.05] m as the suction went off" in text, text
+
+
 def test_a_suction_period_that_sealed_is_no_miss(cell):
     from sim_bridge_node.suction import SuctionGripper
 
