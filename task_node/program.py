@@ -80,7 +80,7 @@ TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.too
 UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blocked or unreachable
 OUT_OF_REACH = "IK did not converge"  # ... and where IK found no pose on it (a joint limit)
 JOINT_JUMP = "joint jump"  # ... or where its IK jumped (a singularity or a joint limit)
-# Where the face approached closer to vertical (reach_tilt_relief_deg) is asked for: out of
+# Where the face approached closer to vertical (reach_tilt_reliefs_deg) is asked for: out of
 # reach, a jump (the same joint limit, met a step earlier), the tool against a wall (leaning
 # less toward it). Offline, on 300 random tilted faces over the source bin: of the 30 out of
 # reach it planned 19, of the 8 tool collisions 6; of a soak's 22 refused lines it planned 17.
@@ -159,10 +159,13 @@ class TaskSettings:
     # the error of the face's normal; at 10, the soak's suctions without a seal were mostly on
     # surfaces 15.4-16.6 deg from the cup, relief and a 5-7 deg error added up [deg].
     approach_tilt_relief_deg: float = 7.0
-    # ... and up to this much where that approach is out of the arm's reach: the seal's 15 deg
-    # less 2 deg for the error of the face's normal (in an offline sample, the seal's full
-    # 15 deg made 10 of 25 unreachable tilted faces reachable) [deg].
-    reach_tilt_relief_deg: float = 13.0
+    # ... and up to each of these in turn where that approach was refused (out of reach, a
+    # joint jump, the tool against a wall: RELIEF_HELPS), the first that plans taken: 13 is
+    # the seal's 15 deg less 2 for the error of the face's normal, and in the 300-pick soak
+    # at 9f2d9df 3 of the 12 descends planned at 13 found no seal, their faces 15.9-19.6 deg
+    # from the cup; 10 leaves 5. Offline (300 random tilted faces over the source bin, 30 out
+    # of reach and 8 tool collisions at 7 deg), 10 planned 18 of the 25 that 13 did [deg].
+    reach_tilt_reliefs_deg: tuple[float, ...] = (10.0, 13.0)
     # A lip centre this near a wall of the source bin, on a face within wall_tilt_level_deg of
     # level: the tool leans wall_tilt_deg away from that wall (grasp.tilted_from_walls). Upright,
     # the planner found no descend nearer than 22 mm; leaning 12 deg, down to 17.5 mm [m, deg].
@@ -255,7 +258,8 @@ class PickRecord:
     lift_raise_m: float = 0.0  # how much higher than above the source bin its lift ended [m]
     descend_from: str = ""  # named configuration its descend started at
     # which retry planned its descend after the first was refused (_descend_again): "cup
-    # turned <deg> deg", "other posture" or "reach relief"; "" where the first was planned
+    # turned <deg> deg", "other posture" or "reach relief <deg> deg"; "" where the first
+    # was planned
     descend_retry: str = ""
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
@@ -1534,9 +1538,9 @@ class BinTransferProgram:
         into a joint limit or a jump, a joint move onto the pick's first waypoint in another
         posture of the arm and straight down from there (the planner's ``via`` does that
         where its line cannot); then, for any of these refusals (``RELIEF_HELPS``), the face
-        approached closer to vertical (``reach_tilt_relief_deg``), where that changes the
-        pose. Returns the last descend tried and its pick; the retry that planned it is kept
-        in ``record.descend_retry``."""
+        approached closer to vertical (``reach_tilt_reliefs_deg``, each in turn), where that
+        changes the pose. Returns the last descend tried and its pick; the retry that planned
+        it is kept in ``record.descend_retry``."""
         settings = self.settings
         for turn_deg in retry_turns_deg(descend.reason):
             pick = self._pick_poses(pick["pose"], turn_deg)
@@ -1554,16 +1558,21 @@ class BinTransferProgram:
             if not other_posture.failed:
                 record.descend_retry = "other posture"
                 return other_posture, pick
-        if any(mark in descend.reason for mark in RELIEF_HELPS) and \
-                settings.reach_tilt_relief_deg > settings.approach_tilt_relief_deg:
-            relieved = self._pick_poses(pick["pose"], relief_deg=settings.reach_tilt_relief_deg)
-            if np.allclose(relieved["contact"], pick["contact"], atol=1e-6):
-                return descend, pick  # a face the usual relief made level: nothing changes
-            pick = relieved
+        if not any(mark in descend.reason for mark in RELIEF_HELPS):
+            return descend, pick
+        before = self._pick_poses(pick["pose"])  # as first asked for: no turn, the usual relief
+        for relief_deg in settings.reach_tilt_reliefs_deg:
+            if relief_deg <= settings.approach_tilt_relief_deg:
+                continue
+            relieved = self._pick_poses(pick["pose"], relief_deg=relief_deg)
+            if np.allclose(relieved["contact"], before["contact"], atol=1e-6):
+                break  # the face is level at the relief before: no more changes it
+            pick = before = relieved
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")
             if not descend.failed:
-                record.descend_retry = "reach relief"
+                record.descend_retry = f"reach relief {relief_deg:g} deg"
+                break
         return descend, pick
 
     def _request_descend(self, above_source, pick):

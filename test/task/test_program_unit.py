@@ -919,7 +919,9 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
 
     out_of_reach = ("Cartesian path achieved 52.9 % of the line: waypoint 0: IK did not "
                     "converge in 100 iterations: 14.5 mm and 2.74 deg from the pose")
-    settings = TaskSettings(approach_tilt_relief_deg=10.0, reach_tilt_relief_deg=13.0)
+    # 10 is no relief beyond the usual one: not asked for.
+    settings = TaskSettings(approach_tilt_relief_deg=10.0,
+                            reach_tilt_reliefs_deg=(10.0, 12.0, 13.0))
     io = DescendIo(["", ""])
     task = BinTransferProgram(io, settings)
     pick = task._pick_poses(face)
@@ -947,10 +949,16 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     assert not descend.failed and len(io.asked) == 1 and again is pick
     assert "via=above_source" in io.options[0] and record.descend_retry == "other posture"
     np.testing.assert_allclose(io.asked[0][-1], pick["contact"])
-    # ... and where no posture reaches it either, the face closer to vertical, on the line.
+    # ... and where no posture reaches it either, the face closer to vertical, on the line,
+    # the least relief first.
     io, record, descend, again = retried(out_of_reach, [out_of_reach, ""])
     assert not descend.failed and len(io.asked) == 2 and "via=" not in io.options[1]
-    assert record.descend_retry == "reach relief"
+    assert record.descend_retry == "reach relief 12 deg"
+    assert tilt_deg(again["contact"]) == pytest.approx(18.0)
+    io, record, descend, again = retried(out_of_reach, [out_of_reach, out_of_reach, ""])
+    assert not descend.failed and len(io.asked) == 3 and "via=" not in io.options[2]
+    assert tilt_deg(io.asked[1][-1]) == pytest.approx(18.0)
+    assert record.descend_retry == "reach relief 13 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
     unpressed = along_tool_z(again["contact"], -settings.press_m)
     np.testing.assert_allclose(unpressed[:3, 3], face[:3, 3])  # the same point
@@ -967,15 +975,15 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     # No turn clears it: the face closer to vertical, the tool leaning less toward the wall.
     io, record, descend, again = retried(tool_collision, [tool_collision] * 3 + [""])
     assert not descend.failed and len(io.asked) == 4 and "via=" not in io.options[3]
-    assert record.descend_retry == "reach relief"
-    assert tilt_deg(again["contact"]) == pytest.approx(17.0)
+    assert record.descend_retry == "reach relief 12 deg"
+    assert tilt_deg(again["contact"]) == pytest.approx(18.0)
     # A joint jump (the same joint limit, a step earlier): the other posture, then the relief.
     jump = ("Cartesian path achieved 59.4 % of the line: waypoint 0: a 6.2 deg joint jump "
             "between IK steps (limit 5.7 deg; a singularity or a joint limit on the way)")
     io, record, descend, again = retried(jump, [jump, ""])
     assert not descend.failed and "via=above_source" in io.options[0]
-    assert "via=" not in io.options[1] and record.descend_retry == "reach relief"
-    assert tilt_deg(again["contact"]) == pytest.approx(17.0)
+    assert "via=" not in io.options[1] and record.descend_retry == "reach relief 12 deg"
+    assert tilt_deg(again["contact"]) == pytest.approx(18.0)
     # A face the usual relief already made level: the relief would ask the same again.
     level = np.diag([1.0, -1.0, -1.0, 1.0])
     level[:3, :3] = Rotation.from_euler("x", 8, degrees=True).as_matrix() @ level[:3, :3]
@@ -984,6 +992,8 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     io, record, descend, again = retried(out_of_reach, [out_of_reach], level_pick)
     assert descend.failed and len(io.asked) == 1 and "via=above_source" in io.options[0]
     assert again is level_pick and record.descend_retry == ""
+    io, record, descend, again = retried(tool_collision, [tool_collision] * 3, level_pick)
+    assert descend.failed and len(io.asked) == 3 and record.descend_retry == ""  # turns only
 
 
 def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm_descends():
