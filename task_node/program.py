@@ -81,9 +81,10 @@ UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blo
 OUT_OF_REACH = "IK did not converge"  # ... and where IK found no pose on it (a joint limit)
 JOINT_JUMP = "joint jump"  # ... or where its IK jumped (a singularity or a joint limit)
 # Where the face approached closer to vertical (reach_tilt_reliefs_deg) is asked for: out of
-# reach, a jump (the same joint limit, met a step earlier), the tool against a wall (leaning
-# less toward it). Offline, on 300 random tilted faces over the source bin, 13 deg planned
-# 19 of the 30 out of reach and 6 of the 8 tool collisions; of a soak's 22 lines refused for
+# reach, a jump (the same joint limit, met a step earlier), the tool's extrusion against a
+# wall (leaning less toward it; the cup's own link, iiwa_suction_cup, has no _tool_ mark).
+# Offline, on 300 random tilted faces over the source bin, 13 deg planned 19 of the 30 out
+# of reach and 6 of the 8 collisions (cup and extrusion); of a soak's 22 lines refused for
 # out of reach or a jump, replayed by IK alone, 17.
 RELIEF_HELPS = (OUT_OF_REACH, JOINT_JUMP, TOOL_LINK_MARK)
 # A placed object's bottom this far above the pile under it: the lowering runs at full speed,
