@@ -162,11 +162,12 @@ class TaskSettings:
     # surfaces 15.4-16.6 deg from the cup, relief and a 5-7 deg error added up [deg].
     approach_tilt_relief_deg: float = 7.0
     # ... and up to each of these in turn where that approach was refused (out of reach, a
-    # joint jump, the tool against a wall: RELIEF_HELPS), the first that plans taken: 13 is
+    # joint jump, the extrusion against a wall: RELIEF_HELPS), the first that plans taken: 13 is
     # the seal's 15 deg less 2 for the error of the face's normal, and in the 300-pick soak
     # at 9f2d9df 3 of the 12 descends planned at 13 found no seal, their faces 15.9-19.6 deg
     # from the cup; 10 leaves 5. Offline (300 random tilted faces over the source bin, 30 out
-    # of reach and 8 tool collisions at 7 deg), 10 planned 18 of the 25 that 13 did [deg].
+    # of reach and 8 collisions of cup or extrusion at 7 deg), 10 planned 18 of the 25 that
+    # 13 did [deg].
     reach_tilt_reliefs_deg: tuple[float, ...] = (10.0, 13.0)
     # A lip centre this near a wall of the source bin, on a face within wall_tilt_level_deg of
     # level: the tool leans wall_tilt_deg away from that wall (grasp.tilted_from_walls). Upright,
