@@ -19,9 +19,11 @@ sim_bridge_node:
     fault_camera_drop_rate: 0.0  # fault injection: share of camera frames dropped [1]
     fault_camera_delay_s: 0.0    # fault injection: frames published late, own stamps [s]
     fault_depth_hole_rate: 0.0   # fault injection: share of depth images with a hole [1]
+    fault_stall_s: 0.0           # fault injection: the sim loop blocks this long, once [s]
     start_tolerance_rad: 0.01    # max first-point distance from the current position [rad]
     ground_truth_rate_hz: 10.0   # /sim/objects and /sim/scene_summary rate, sim time [Hz]
     diagnostics_rate_hz: 1.0     # /diagnostics rate, sim time [Hz]
     state_file: ""               # world saved here to resume after a restart; "" = not kept
                                  # (./cell demo sets <out>/sim_state.json)
     state_period_s: 0.2          # how often the world is saved, sim time [s]
+    stall_exit_s: 10.0           # sim loop stalled this long (wall): tracebacks, exit 1 [s]

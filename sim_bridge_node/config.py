@@ -33,6 +33,10 @@ PARAMETERS = (
                   "late, keeping their stamps [s]", 0.0, 2.0),
     ParameterSpec("fault_depth_hole_rate", 0.0, "fault injection: share of depth images given "
                   "a hole with no return [1]", 0.0, 1.0),
+    ParameterSpec("fault_stall_s", 0.0, "fault injection: the sim loop blocks this long, once, "
+                  "publishing nothing, as in a write blocked in the middleware (at its first "
+                  "turn; set while running, ros2 param set, at its next) [s, wall clock]",
+                  0.0, 3600.0),
     ParameterSpec("start_tolerance_rad", 0.01, "largest distance of a trajectory's first point "
                   "(at time 0) from the current position [rad]", 0.0, 0.2),
     ParameterSpec("ground_truth_rate_hz", 10.0, "/sim/objects and /sim/scene_summary rate, sim "
@@ -42,6 +46,10 @@ PARAMETERS = (
                   "(sim_bridge_node/world_state.py); '' = not kept"),
     ParameterSpec("state_period_s", 0.2, "how often the world is saved, sim time [s]", 0.01,
                   10.0),
+    ParameterSpec("stall_exit_s", 10.0, "the sim loop not turning this long (wall clock: a "
+                  "write blocked for good in the middleware) ends the process with its "
+                  "threads' tracebacks, for the launcher to start it again "
+                  "(cell_core/stall_watchdog.py) [s]; 0 = never", 0.0, 3600.0),
 )
 
 
@@ -62,11 +70,13 @@ class SimBridgeConfig:
     fault_camera_drop_rate: float
     fault_camera_delay_s: float
     fault_depth_hole_rate: float
+    fault_stall_s: float
     start_tolerance_rad: float
     ground_truth_rate_hz: float
     diagnostics_rate_hz: float
     state_file: str
     state_period_s: float
+    stall_exit_s: float
 
     @classmethod
     def defaults(cls, **overrides) -> SimBridgeConfig:

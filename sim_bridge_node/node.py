@@ -14,6 +14,8 @@ import concurrent.futures
 import queue
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -41,6 +43,7 @@ from cell_core.numpy_to_msg import (
     xyz_quat_to_pose_msg,
 )
 from cell_core.parameters import accept_updates, read_parameters
+from cell_core.stall_watchdog import StallWatchdog
 from sim_bridge_node.bridge import SimBridge
 from sim_bridge_node.camera_faults import CameraFaults, CameraFaultSettings
 from sim_bridge_node.config import PARAMETERS, SimBridgeConfig
@@ -58,18 +61,29 @@ RTF_WINDOW_S = 2.0
 RENDER_TIMEOUT_S = 10.0
 
 
+@dataclass(frozen=True)
+class LongCommand:
+    """A command for the sim thread that may take long (a scene reset: RESET_TIMEOUT_S, which
+    the stall watchdog allows it)."""
+    run: Callable[[], None]
+
+    def __call__(self) -> None:
+        self.run()
+
+
 class SimBridgeNode(Node):
     def __init__(self):
         super().__init__("sim_bridge_node")
         self.config = SimBridgeConfig(**read_parameters(self, PARAMETERS))
         self._last_locations: dict = {}  # (seed, object index) -> ground-truth location
         self._next_seed: int | None = None  # set with `ros2 param set ... seed N`: next reset
-        accept_updates(self, PARAMETERS, ("seed",),
-                       lambda _, value: setattr(self, "_next_seed", value))
+        accept_updates(self, PARAMETERS, ("seed", "fault_stall_s"), self._on_update)
         self.cell = load_cell_description(self.config.cell_description or None)
         self.arm = self.cell.arm
         self.bridge = SimBridge(self.cell, self.config)
         self._commands: queue.Queue = queue.Queue()
+        if self.config.fault_stall_s > 0.0:
+            self._on_update("fault_stall_s", self.config.fault_stall_s)
         self._stop = threading.Event()
 
         self._clock_pub = self.create_publisher(Clock, "/clock", RELIABLE_10)
@@ -122,6 +136,18 @@ class SimBridgeNode(Node):
         self.get_logger().info(
             f"cell '{self.cell.name}' seed {self.bridge.seed}, {len(self.bridge.scene.drops)} "
             f"objects, real_time_factor {self.config.real_time_factor}")
+
+    def _on_update(self, name: str, value) -> None:
+        if name == "seed":
+            self._next_seed = value
+        elif value > 0.0:  # fault_stall_s: the sim loop stops turning, as in a blocked write
+            self._commands.put(lambda: self._stall(value))
+
+    def _stall(self, duration_s: float) -> None:
+        """Fault injection: the sim thread blocks ``duration_s`` (wall clock), publishing
+        nothing; with stall_exit_s below it, the stall watchdog ends the process."""
+        self.get_logger().warning(f"fault injection: the sim loop stalls for {duration_s:g} s")
+        time.sleep(duration_s)
 
     def _resume(self) -> None:
         """Started again after a crash: the world as it was saved (``state_file``)."""
@@ -195,7 +221,7 @@ class SimBridgeNode(Node):
             except Exception as error:  # noqa: BLE001 - reported to the caller; loop goes on
                 done.set_exception(error)
 
-        self._commands.put(reset)
+        self._commands.put(LongCommand(reset))
         try:
             seed = done.result(timeout=RESET_TIMEOUT_S)
         except concurrent.futures.TimeoutError:
@@ -212,7 +238,11 @@ class SimBridgeNode(Node):
     # --- the sim loop ------------------------------------------------------------------------
     def _sim_loop(self) -> None:
         try:
-            self._run_sim_loop()
+            if self.config.stall_exit_s > 0.0:
+                with StallWatchdog(self.config.stall_exit_s, "the sim loop") as watchdog:
+                    self._run_sim_loop(watchdog.feed)
+            else:
+                self._run_sim_loop(lambda limit_s=None: None)
         except Exception as error:  # noqa: BLE001 - the node must not outlive its simulator
             if self._stop.is_set() or not self.context.ok():
                 return  # shutting down: publishers went away under the loop
@@ -221,7 +251,9 @@ class SimBridgeNode(Node):
             self.context.try_shutdown()
             raise
 
-    def _run_sim_loop(self) -> None:
+    def _run_sim_loop(self, turned) -> None:
+        """``turned``: called at each turn of the loop (the stall watchdog's feed), with a
+        longer limit before a scene reset."""
         config, bridge = self.config, self.bridge
         steps_per_joint_state = max(1, round(config.physics_rate_hz / config.joint_state_rate_hz))
         steps_per_clock = max(1, round(config.physics_rate_hz / config.clock_rate_hz))
@@ -234,8 +266,12 @@ class SimBridgeNode(Node):
         wall_start, sim_start = time.monotonic(), bridge.time_s
         step = 0
         while not self._stop.is_set() and self.context.ok():
+            turned()
             while not self._commands.empty():
-                self._commands.get_nowait()()
+                command = self._commands.get_nowait()
+                if isinstance(command, LongCommand):
+                    turned(RESET_TIMEOUT_S + config.stall_exit_s)
+                command()
             bridge.step()
             step += 1
             now = bridge.time_s

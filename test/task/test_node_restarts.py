@@ -79,12 +79,24 @@ def _first_whole_pick_end(events: list, working_sim_s: float) -> float:
     return min(placed, default=float("inf"))
 
 
+def _stacks_and_logs(nodes: dict) -> str:
+    """Every running node's Python stacks (cell_core.node_entry prints them on SIGUSR1) and the
+    end of each node's log."""
+    for process in nodes.values():
+        if process.alive():
+            os.kill(process.popen.pid, signal.SIGUSR1)
+    time.sleep(1.0)
+    return "\n".join(f"--- {name}:\n{process.output()[-5000:]}"
+                     for name, process in nodes.items())
+
+
 def _start_cell(processes, tmp_path, seed: int) -> dict:
     parameters = {
         # Real time, as a cell runs: as fast as it can, the simulator took a whole core of this
         # 2-core machine, and a respawned node found its peers over DDS seconds later (the
         # planner waited 4 s for perception's latched bin poses).
-        "sim_bridge_node": {"seed": seed, "object_count": OBJECTS, "real_time_factor": 1.0},
+        "sim_bridge_node": {"seed": seed, "object_count": OBJECTS, "real_time_factor": 1.0,
+                            "state_file": str(tmp_path / "sim_state.json")},
         "planner_node": {"library_grid_points": 1, "rrt_star_budget_s": 0.5,
                          "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True},
         "perception_node": {},
@@ -102,7 +114,13 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
     rng = random.Random(f"{killed}-{run}")
     seed = 20 + run
     launches = [NodeLaunch(name, (), respawn=True, respawn_delay_s=1.0, respawn_max_retries=2)
-                for name in WORKING_TOPIC] + [NodeLaunch("sim_bridge_node", ())]
+                for name in WORKING_TOPIC] + [
+        # A write into the port of a process killed while it held that port's lock blocks for
+        # good (Fast DDS's shared memory): the simulator's stall watchdog then ends it, and it
+        # resumes its world (in one suite run it published nothing from about the moment of a
+        # planner's kill on, and the task node waited 600 s for joint states).
+        NodeLaunch("sim_bridge_node", (), respawn=True, respawn_delay_s=1.0,
+                   respawn_max_retries=1)]
     got: dict = {"working": []}
     lock = threading.Lock()
 
@@ -175,8 +193,12 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
             probe.wait_for(lambda: step() or bool(subscriptions() - before), 60.0,
                            f"the respawned {killed} up", period_s=0.05)
             up_s = time.monotonic()
-            probe.wait_for(lambda: step() or got.get("report"), 600.0,
-                           "the report of the run", period_s=0.1)
+            try:
+                probe.wait_for(lambda: step() or got.get("report"), 600.0,
+                               "the report of the run", period_s=0.1)
+            except TimeoutError as error:  # where each node stood, for the next look
+                raise TimeoutError(f"{error}; supervisor {supervisor.events}\n"
+                                   f"{_stacks_and_logs(nodes)}") from None
             report = got["report"]
             end_s = report["end_s"]
             probe.wait_for(lambda: float(got.get("summary", {}).get("sim_time_s", 0)) > end_s,
@@ -263,7 +285,8 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
     print(f"{killed} run {run}: up {up_s - respawned_s:.1f} s after the respawn, working "
           f"again {resumed_s:.1f} s after that; peer losses {report.get('peer_losses')}, "
           f"requests sent again {report.get('requests_sent_again')}, put back "
-          f"{report.get('put_back_at_start')}, stirs {len(report.get('stirs', []))}; "
+          f"{report.get('put_back_at_start')}, stirs {len(report.get('stirs', []))}, "
+          f"simulator restarted {supervisor.respawns['sim_bridge_node']} times; "
           f"{len(fell_off_pile)} not in the target bin at the end; lost outside the restart's "
           f"window (before sim {killed_sim_s:.1f} s or after {recovered_sim_s:.1f} s): "
           f"{other_losses}")

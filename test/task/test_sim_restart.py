@@ -1,10 +1,12 @@
-"""Issue 6, item 3: sim_bridge_node killed with SIGKILL mid-move. The launcher's supervisor
-respawns it, and with ``state_file`` it resumes the world it saved (sim_bridge_node/
-world_state.py) as a real driver's cell would be found: objects where they lay, the arm where it
-stood, suction off. The task node notices within 1.5 s, sends nothing until joint states are
-back, plans the interrupted move again and finishes the run. An object held at the crash falls
-when the suction goes off; the report's picks say what became of it (dropped, then re-picked),
-and the scene summary where it ended."""
+"""Issue 6, item 3: sim_bridge_node killed with SIGKILL mid-move, or its sim loop stalled
+mid-move (``fault_stall_s``: as a write blocked for good in the middleware, after which its
+stall watchdog ends the process with status 1). The launcher's supervisor respawns it, and
+with ``state_file`` it resumes the world it saved (sim_bridge_node/world_state.py) as a real
+driver's cell would be found: objects where they lay, the arm where it stood, suction off. The
+task node notices within 1.5 s, sends nothing until joint states are back, plans the
+interrupted move again and finishes the run. An object held at the crash falls when the
+suction goes off; the report's picks say what became of it (dropped, then re-picked), and the
+scene summary where it ended."""
 
 from __future__ import annotations
 
@@ -18,6 +20,8 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from driver_watch import DriverWatch
 from graph_probe import GraphProbe
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
@@ -28,13 +32,25 @@ from cell_launcher.supervisor import Supervisor
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SEED, OBJECTS = 4, 6
+STALL_EXIT_S = 3.0  # the simulator's stall watchdog [s, wall]
 DETECT_S = 1.5
 MID_MOVE_S = 0.3  # after a trajectory is sent: the arm is moving
 
 
+def _stall(probe, seconds: float) -> None:
+    """Set the running simulator's fault_stall_s (what ``ros2 param set`` does)."""
+    request = SetParameters.Request(parameters=[Parameter(
+        name="fault_stall_s", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
+                                                   double_value=seconds))])
+    client = probe.node.create_client(SetParameters, "/sim_bridge_node/set_parameters")
+    result = probe.call(client, request, timeout_s=10.0)
+    assert result.results[0].successful, result.results[0].reason
+
+
 @pytest.mark.timeout(900)
-def test_killed_simulator_is_respawned_resumes_its_world_and_the_run_finishes(
-        ros_context, domain_id, tmp_path, robot_description_ok):
+@pytest.mark.parametrize("how", ["killed", "stalled"])
+def test_killed_or_stalled_simulator_is_respawned_resumes_its_world_and_the_run_finishes(
+        ros_context, domain_id, tmp_path, robot_description_ok, how):
     state_file = str(tmp_path / "sim_state.json")
     got: dict = {}
     lock = threading.Lock()
@@ -42,7 +58,7 @@ def test_killed_simulator_is_respawned_resumes_its_world_and_the_run_finishes(
         nodes = {
             "sim_bridge_node": processes.start_node("sim_bridge_node", parameters={
                 "seed": SEED, "object_count": OBJECTS, "real_time_factor": 1.0,
-                "state_file": state_file}),
+                "state_file": state_file, "stall_exit_s": STALL_EXIT_S}),
             "planner_node": processes.start_node("planner_node", parameters={
                 "library_grid_points": 1, "rrt_star_budget_s": 0.5,
                 "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True}),
@@ -84,7 +100,13 @@ def test_killed_simulator_is_respawned_resumes_its_world_and_the_run_finishes(
                 got["killed_s"] = time.monotonic()
                 last_joint_s = probe.clock_s
                 held = dict(got["held_at"])
-            os.killpg(nodes["sim_bridge_node"].popen.pid, signal.SIGKILL)
+            first_sim = nodes["sim_bridge_node"]  # supervisor.running: the respawned one later
+            if how == "killed":
+                os.killpg(first_sim.popen.pid, signal.SIGKILL)
+            else:
+                _stall(probe, 10 * STALL_EXIT_S)
+                with lock:
+                    got["killed_s"] = time.monotonic()  # the stall begins at the loop's next turn
             killed_s = got["killed_s"]
             probe.wait_for(lambda: watch.silent_at, 10.0, "the task node's driver loss")
             probe.wait_for(lambda: step() or supervisor.respawns["sim_bridge_node"] == 1, 30.0,
@@ -103,15 +125,20 @@ def test_killed_simulator_is_respawned_resumes_its_world_and_the_run_finishes(
                            > report["end_s"], 30.0, "the scene summary after the run")
             summary = got["summary"]
             sim_log = supervisor.running["sim_bridge_node"].output()
+            first_sim_log = first_sim.output()
         finally:
             probe.close()
     detected_s = watch.silent_at - killed_s
     context = (f"stop reason {report['stop_reason']!r}; held at the kill {held}; summary "
                f"{summary}\n--- sim log:\n{sim_log[-3000:]}")
-    print(f"simulator killed: noticed {detected_s:.2f} s later, back {back_s - killed_s:.1f} s "
+    print(f"simulator {how}: noticed {detected_s:.2f} s later, back {back_s - killed_s:.1f} s "
           f"later; driver losses {report['driver_losses']}; held at the kill {held}; "
           f"picks {[p['result'] for p in report['picks']]}")
     assert detected_s <= DETECT_S, detected_s
+    if how == "stalled":  # ended by its watchdog, which said where the loop stood
+        assert first_sim.popen.returncode == 1, (supervisor.events, first_sim_log[-3000:])
+        assert "the sim loop not progressing for" in first_sim_log, first_sim_log[-3000:]
+        assert "Timeout" in first_sim_log and "_stall" in first_sim_log, first_sim_log[-3000:]
     assert not sent_while_down, sent_while_down
     assert "resumed the world saved at sim time" in sim_log, sim_log[-3000:]
     assert report["driver_losses"] and report["driver_losses"][0][1] is not None, report
