@@ -100,10 +100,16 @@ def _fixed_joint(name: str, parent: str, child: str, xyz, rpy) -> str:
   </joint>"""
 
 
+# The end effector's links are named <arm>_tool_extrusion and <arm>_suction_cup: a planner's
+# collision reason that names one of them is the tool's own shape in the way.
+EXTRUSION_LINK_SUFFIX = "_tool_extrusion"
+CUP_LINK_SUFFIX = "_suction_cup"
+
+
 def tool_link_names(arm: ArmDescription) -> dict[str, str]:
     return {
-        "extrusion": f"{arm.name}_tool_extrusion",
-        "cup": f"{arm.name}_suction_cup",
+        "extrusion": f"{arm.name}{EXTRUSION_LINK_SUFFIX}",
+        "cup": f"{arm.name}{CUP_LINK_SUFFIX}",
         "tool": arm.tool_frame,
     }
 

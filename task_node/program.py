@@ -38,6 +38,7 @@ import numpy as np
 from cell_core.errors import CellError
 from cell_core.msg_to_numpy import time_to_seconds
 from cell_core.poses import tilt_from_down_deg
+from cell_core.robot_model import CUP_LINK_SUFFIX, EXTRUSION_LINK_SUFFIX
 from task_node.attempts import AttemptCounts
 from task_node.camera_view import clear_from_s
 from task_node.grasp import (
@@ -76,17 +77,20 @@ LIFT_VERDICT_SHARE = 0.4
 LIFT_VERDICT_POLL_S = 0.02  # [s]
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
-TOOL_LINK_MARK = "_tool_"  # in the tool's link names (cell_core.robot_model.tool_link_names)
+# In a collision reason: the tool's extrusion, or its cup (cell_core.robot_model's link names)
+EXTRUSION_MARK, CUP_MARK = EXTRUSION_LINK_SUFFIX, CUP_LINK_SUFFIX
 UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blocked or unreachable
 OUT_OF_REACH = "IK did not converge"  # ... and where IK found no pose on it (a joint limit)
 JOINT_JUMP = "joint jump"  # ... or where its IK jumped (a singularity or a joint limit)
 # Where the face approached closer to vertical (reach_tilt_reliefs_deg) is asked for: out of
-# reach, a jump (the same joint limit, met a step earlier), the tool's extrusion against a
-# wall (leaning less toward it; the cup's own link, iiwa_suction_cup, has no _tool_ mark).
-# Offline, on 300 random tilted faces over the source bin, 13 deg planned 19 of the 30 out
-# of reach and 6 of the 8 collisions (cup and extrusion); of a soak's 22 lines refused for
-# out of reach or a jump, replayed by IK alone, 17.
-RELIEF_HELPS = (OUT_OF_REACH, JOINT_JUMP, TOOL_LINK_MARK)
+# reach, a jump (the same joint limit, met a step earlier), the tool's extrusion or its cup
+# against a wall (leaning less toward it). Until 03a7368 the cup was left out by mistake (the
+# mark was "_tool_", which iiwa_suction_cup lacks): 11 of the 31 descends a 600-pick soak
+# refused were the cup against the source wall, each asked for once. Offline, on 300 random
+# tilted faces over the source bin, 13 deg planned 19 of the 30 out of reach and 6 of the 8
+# collisions (cup and extrusion); of a soak's 22 lines refused for out of reach or a jump,
+# replayed by IK alone, 17.
+RELIEF_HELPS = (OUT_OF_REACH, JOINT_JUMP, EXTRUSION_MARK, CUP_MARK)
 # A placed object's bottom this far above the pile under it: the lowering runs at full speed,
 # and a pile higher than seen by more than this is hit at up to 1 m/s, which sent lying cans
 # out of the bin (4 cm: a drop that keeps them in).
@@ -1612,7 +1616,7 @@ def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:
     pick turned about its axis moves the tool's own shape, which may clear a wall the tool
     touched. It moves only the last joint, so it cannot cure a pose out of reach or an elbow
     in the way; in the benches it never did, and each try kept the arm waiting."""
-    return YAW_RETRIES_DEG if TOOL_LINK_MARK in descend_reason else ()
+    return YAW_RETRIES_DEG if EXTRUSION_MARK in descend_reason else ()
 
 
 def _name(record: PickRecord) -> str | None:

@@ -887,8 +887,9 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     """IK found no pose on the line (a joint limit): the face approached up to the seal's
     limit less a margin from its normal, once; a blocked line (a collision of the arm) is
     not asked again, and a tool collision is tried with the cup turned as before, then with
-    the relief. Before the relief, the same pick in another posture of the arm (a via
-    request) where the line met a joint limit or jumped."""
+    the relief; the cup itself in the way, with the relief at once. Before the relief, the
+    same pick in another posture of the arm (a via request) where the line met a joint limit
+    or jumped."""
 
     class DescendIo(FakeIo):
         def __init__(self, reasons):
@@ -977,6 +978,15 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     assert not descend.failed and len(io.asked) == 4 and "via=" not in io.options[3]
     assert record.descend_retry == "reach relief 12 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(18.0)
+    # The cup itself against the wall: no turn (round and on the axis, a turn moves none of
+    # it), at once the face closer to vertical, each relief in turn.
+    cup_collision = ("Cartesian path achieved 88.2 % of the line: waypoint 1: collision "
+                     "iiwa_suction_cup - source_bin (-2.5 mm)")
+    io, record, descend, again = retried(cup_collision, [cup_collision, ""])
+    assert not descend.failed and len(io.asked) == 2 and "via=" not in io.options[0]
+    assert tilt_deg(io.asked[0][-1]) == pytest.approx(18.0)
+    assert record.descend_retry == "reach relief 13 deg"
+    assert tilt_deg(again["contact"]) == pytest.approx(17.0)
     # A joint jump (the same joint limit, a step earlier): the other posture, then the relief.
     jump = ("Cartesian path achieved 59.4 % of the line: waypoint 0: a 6.2 deg joint jump "
             "between IK steps (limit 5.7 deg; a singularity or a joint limit on the way)")
