@@ -10,7 +10,9 @@ pick attempts. Measured (issue 6, item 11):
   out: the arm did not move);
 - each node's resident memory (its process and its children, from ``/proc``), at the end of
   the first scene that brings the picks to ``--baseline-picks`` (100) and at the end, and the
-  growth between them;
+  growth between them (``rss_growth``: two samples, which catch a node at a high or a low
+  point of what it holds); beside it the growth of the peak resident memory between the same
+  two moments (``rss_peak_growth``, each process's ``VmHWM``), which a leak keeps raising;
 - ``unrecovered_faults``: runs that ended in a task failure, and nodes that exited.
 
 Linux only (``/proc``). The figures go to ``--json``; per-scene lines are printed as it goes.
@@ -46,9 +48,9 @@ from cell_launcher.processes import NodeProcesses, interrupt_on_termination
 PAGE_KB = os.sysconf("SC_PAGE_SIZE") // 1024
 
 
-def process_tree_rss_kb(root_pid: int, proc_dir: str = "/proc") -> int:
-    """Resident memory [kB] of ``root_pid`` and every process below it (render workers and
-    other helpers a node starts), from ``/proc/<pid>/stat`` (parent) and ``statm`` (pages)."""
+def process_tree_pids(root_pid: int, proc_dir: str = "/proc") -> set[int]:
+    """``root_pid`` and every process below it (render workers and other helpers a node
+    starts), from each ``/proc/<pid>/stat``'s parent."""
     parents: dict[int, int] = {}
     for entry in os.listdir(proc_dir):
         if not entry.isdigit():
@@ -66,12 +68,34 @@ def process_tree_rss_kb(root_pid: int, proc_dir: str = "/proc") -> int:
         children = [pid for pid, ppid in parents.items() if ppid == parent and pid not in tree]
         tree.update(children)
         frontier.extend(children)
+    return tree
+
+
+def process_tree_rss_kb(root_pid: int, proc_dir: str = "/proc") -> int:
+    """Resident memory [kB] of ``root_pid``'s process tree now, from each ``statm`` (pages)."""
     total = 0
-    for pid in tree:
+    for pid in process_tree_pids(root_pid, proc_dir):
         try:
             with open(os.path.join(proc_dir, str(pid), "statm"), encoding="ascii") as stream:
                 total += int(stream.read().split()[1]) * PAGE_KB
         except OSError:
+            continue
+    return total
+
+
+def process_tree_peak_rss_kb(root_pid: int, proc_dir: str = "/proc") -> int:
+    """The peak resident memory [kB] each process of ``root_pid``'s tree has had since it
+    started (``VmHWM`` in its ``status``), summed. Unlike a sample of the resident memory, it
+    does not depend on the moment it is read: a Python node's resident memory goes up and down
+    by 10 % from one scene's end to the next (what is alive then, what the allocator gave
+    back), and a leak shows as a peak that keeps rising."""
+    total = 0
+    for pid in process_tree_pids(root_pid, proc_dir):
+        try:
+            with open(os.path.join(proc_dir, str(pid), "status"), encoding="ascii") as stream:
+                total += next((int(line.split()[1]) for line in stream
+                               if line.startswith("VmHWM:")), 0)
+        except (OSError, ValueError):
             continue
     return total
 
@@ -131,12 +155,15 @@ def lag_summary(runs: list[dict]) -> dict:
 
 
 def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
-                 growth_limit: float = 0.10, success_target: float = 0.99) -> dict:
+                 growth_limit: float = 0.10, success_target: float = 0.99,
+                 baseline_peak_kb=None, final_peak_kb=None) -> dict:
     attempts = sum(r["attempts"] for r in runs)
     failed = sum(r["failed_attempts"] for r in runs)
     task_failures = [{"seed": r["seed"], "stop_reason": r["stop_reason"]} for r in runs
                      if str(r["stop_reason"]).startswith("failed")]
     growth = memory_growth(baseline_kb, final_kb) if baseline_kb and final_kb else {}
+    peak_growth = memory_growth(baseline_peak_kb, final_peak_kb) \
+        if baseline_peak_kb and final_peak_kb else {}
     success_rate = (attempts - failed) / attempts if attempts else None
     outcomes = pick_outcomes(runs)
     # Of the attempts the arm went down for: a descend the planner refused or the driver
@@ -160,6 +187,9 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "rss_kb_baseline": baseline_kb,
         "rss_kb_final": final_kb,
         "rss_growth": growth,
+        "rss_peak_kb_baseline": baseline_peak_kb or {},
+        "rss_peak_kb_final": final_peak_kb or {},
+        "rss_peak_growth": peak_growth,
         "pick_outcomes": outcomes,
         "descends_planned_by_retry": descend_retries(runs),
         "transfer_start_lag_s": lag_summary(runs),
@@ -169,6 +199,8 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "targets": {
             "success_rate": success_rate is not None and success_rate >= success_target,
             "rss_growth": bool(growth) and all(g < growth_limit for g in growth.values()),
+            "rss_peak_growth": bool(peak_growth) and all(
+                g < growth_limit for g in peak_growth.values()),
             "unrecovered_faults": not task_failures and not exited,
         },
     }
@@ -207,6 +239,8 @@ def main(argv=None) -> int:
     runs: list[dict] = []
     baseline_kb: dict[str, int] = {}
     final_kb: dict[str, int] = {}
+    baseline_peak_kb: dict[str, int] = {}
+    final_peak_kb: dict[str, int] = {}
     exited: list[str] = []
     started = time.monotonic()
     try:
@@ -217,6 +251,9 @@ def main(argv=None) -> int:
 
             def memory() -> dict[str, int]:
                 return {n: process_tree_rss_kb(p.popen.pid) for n, p in nodes.items()}
+
+            def peak_memory() -> dict[str, int]:
+                return {n: process_tree_peak_rss_kb(p.popen.pid) for n, p in nodes.items()}
 
             def alive():
                 try:
@@ -233,12 +270,13 @@ def main(argv=None) -> int:
                     result = run_scene(cell, seed, "async", len(runs) + 1,
                                        60.0 + args.time_limit / max(args.rtf, 0.5), alive)
                     result["rss_kb"] = memory()  # the curve, not just its ends
+                    result["rss_peak_kb"] = peak_memory()
                     runs.append(result)
                     before = attempts
                     attempts += result["attempts"]
                     if before < args.baseline_picks <= attempts or (
                             args.baseline_picks == 0 and not baseline_kb):
-                        baseline_kb = memory()
+                        baseline_kb, baseline_peak_kb = memory(), peak_memory()
                     console.print(
                         f"seed {seed}: {result['objects_transferred']}/"
                         f"{result['objects_total']} transferred, {result['attempts']} attempts "
@@ -246,7 +284,7 @@ def main(argv=None) -> int:
                         f"{(time.monotonic() - started) / 60:.1f} min; stop: "
                         f"{result['stop_reason']}")
                     seed += 1
-                final_kb = memory()
+                final_kb, final_peak_kb = memory(), peak_memory()
             except BenchError as error:  # a node died or stopped answering: an unrecovered fault
                 console.print(f"[red]stopped: {error}")
                 if not exited:
@@ -255,7 +293,8 @@ def main(argv=None) -> int:
             processes.stop_all()
     finally:
         rclpy.try_shutdown(context=context)
-    figures = soak_figures(runs, baseline_kb, final_kb, exited)
+    figures = soak_figures(runs, baseline_kb, final_kb, exited,
+                           baseline_peak_kb=baseline_peak_kb, final_peak_kb=final_peak_kb)
     report = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "date": datetime.date.today().isoformat(),
@@ -268,7 +307,8 @@ def main(argv=None) -> int:
         **figures,
         "runs": [{k: r[k] for k in ("seed", "objects_total", "objects_transferred",
                                     "objects_lost", "attempts", "failed_attempts",
-                                    "picks_per_hour", "stop_reason", "rss_kb")} for r in runs],
+                                    "picks_per_hour", "stop_reason", "rss_kb",
+                                    "rss_peak_kb")} for r in runs],
     }
     console.print_json(json.dumps({k: v for k, v in report.items() if k != "runs"}))
     with open(os.path.join(out, "runs.json"), "w", encoding="utf-8") as stream:

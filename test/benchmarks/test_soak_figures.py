@@ -11,16 +11,20 @@ from benchmarks.bench_soak import (
     PAGE_KB,
     BenchError,
     memory_growth,
+    process_tree_peak_rss_kb,
     process_tree_rss_kb,
     soak_figures,
 )
 
 
-def _proc(tmp_path, pid: int, ppid: int, pages: int, comm: str = "python3") -> None:
+def _proc(tmp_path, pid: int, ppid: int, pages: int, comm: str = "python3",
+          peak_kb: int = 0) -> None:
     folder = tmp_path / str(pid)
     folder.mkdir()
     (folder / "stat").write_text(f"{pid} ({comm}) S {ppid} {pid} {pid} 0 -1 4194560\n")
     (folder / "statm").write_text(f"{pages * 3} {pages} 100 1 0 50 0\n")
+    (folder / "status").write_text(f"Name:\t{comm}\nVmPeak:\t{3 * peak_kb} kB\n"
+                                   f"VmHWM:\t{peak_kb} kB\nVmRSS:\t{pages * PAGE_KB} kB\n")
 
 
 def test_a_process_tree_counts_its_children_and_nothing_else(tmp_path):
@@ -35,6 +39,18 @@ def test_a_process_tree_counts_its_children_and_nothing_else(tmp_path):
     assert process_tree_rss_kb(100, str(tmp_path)) == 1200 * PAGE_KB
 
 
+def test_the_peak_of_a_process_tree_is_the_sum_of_its_processes_high_water_marks(tmp_path):
+    _proc(tmp_path, 100, 1, 1000, "sim_bridge (node)", peak_kb=9000)
+    _proc(tmp_path, 101, 100, 200, peak_kb=1500)
+    _proc(tmp_path, 200, 1, 5000, peak_kb=70000)
+    assert process_tree_peak_rss_kb(100, str(tmp_path)) == 10500
+    assert process_tree_peak_rss_kb(200, str(tmp_path)) == 70000
+    (tmp_path / "101" / "status").write_text("Name:\tworker\n")  # a kernel thread: no VmHWM
+    assert process_tree_peak_rss_kb(100, str(tmp_path)) == 9000
+    os.remove(tmp_path / "100" / "status")  # ended while read
+    assert process_tree_peak_rss_kb(100, str(tmp_path)) == 0
+
+
 def test_growth_and_targets():
     assert memory_growth({"a": 100, "b": 200}, {"a": 105, "b": 260}) == pytest.approx(
         {"a": 0.05, "b": 0.30})
@@ -42,7 +58,8 @@ def test_growth_and_targets():
         memory_growth({"a": 100}, {"b": 100})
     run = {"seed": 1, "objects_total": 12, "objects_transferred": 12, "objects_lost": 0,
            "attempts": 100, "failed_attempts": 1, "stop_reason": "source bin empty"}
-    good = soak_figures([run] * 10, {"a": 100}, {"a": 109}, [])
+    good = soak_figures([run] * 10, {"a": 100}, {"a": 109}, [],
+                        baseline_peak_kb={"a": 120}, final_peak_kb={"a": 125})
     assert good["success_rate"] == pytest.approx(0.99) and all(good["targets"].values())
     assert good["descends_refused"] == 0 and good["success_rate_of_descends"] == \
         pytest.approx(0.99)
@@ -58,6 +75,17 @@ def test_growth_and_targets():
     bad = soak_figures([run, dict(run, failed_attempts=5, stop_reason="failed: no lift")],
                        {"a": 100}, {"a": 111}, ["planner_node"])
     assert bad["unrecovered_faults"] == 2 and not any(bad["targets"].values())
+    # The peaks judged beside the samples, each against the same limit.
+    samples_high = soak_figures([run] * 10, {"a": 100}, {"a": 114}, [],
+                                baseline_peak_kb={"a": 130}, final_peak_kb={"a": 133})
+    assert samples_high["rss_peak_growth"] == pytest.approx({"a": 3 / 130})
+    assert samples_high["targets"]["rss_peak_growth"]
+    assert not samples_high["targets"]["rss_growth"]
+    leaking = soak_figures([run] * 10, {"a": 100}, {"a": 105}, [],
+                           baseline_peak_kb={"a": 100}, final_peak_kb={"a": 120})
+    assert leaking["targets"]["rss_growth"] and not leaking["targets"]["rss_peak_growth"]
+    unmeasured = soak_figures([run] * 10, {"a": 100}, {"a": 109}, [])
+    assert unmeasured["rss_peak_growth"] == {} and not unmeasured["targets"]["rss_peak_growth"]
 
 
 def test_descends_a_retry_planned_are_counted_by_retry_and_by_how_they_ended():
