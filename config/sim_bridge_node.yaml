@@ -26,4 +26,4 @@ sim_bridge_node:
     state_file: ""               # world saved here to resume after a restart; "" = not kept
                                  # (./cell demo sets <out>/sim_state.json)
     state_period_s: 0.2          # how often the world is saved, sim time [s]
-    stall_exit_s: 10.0           # sim loop stalled this long (wall): tracebacks, exit 1 [s]
+    stall_exit_s: 20.0           # sim loop stalled this long (wall): tracebacks, exit 1 [s]

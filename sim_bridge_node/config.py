@@ -46,10 +46,11 @@ PARAMETERS = (
                   "(sim_bridge_node/world_state.py); '' = not kept"),
     ParameterSpec("state_period_s", 0.2, "how often the world is saved, sim time [s]", 0.01,
                   10.0),
-    ParameterSpec("stall_exit_s", 10.0, "the sim loop not turning this long (wall clock: a "
+    ParameterSpec("stall_exit_s", 20.0, "the sim loop not turning this long (wall clock: a "
                   "write blocked for good in the middleware) ends the process with its "
                   "threads' tracebacks, for the launcher to start it again "
-                  "(cell_core/stall_watchdog.py) [s]; 0 = never", 0.0, 3600.0),
+                  "(cell_core/stall_watchdog.py); above the 10 s a step may wait for a frame at "
+                  "rtf 0 [s]; 0 = never", 0.0, 3600.0),
 )
 
 
