@@ -32,7 +32,7 @@ from cell_launcher.supervisor import Supervisor
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SEED, OBJECTS = 4, 6
-STALL_EXIT_S = 3.0  # the simulator's stall watchdog [s, wall]
+STALL_EXIT_S = 3.0  # the simulator's stall watchdog where it is stalled [s, wall]
 DETECT_S = 1.5
 MID_MOVE_S = 0.3  # after a trajectory is sent: the arm is moving
 
@@ -58,7 +58,9 @@ def test_killed_or_stalled_simulator_is_respawned_resumes_its_world_and_the_run_
         nodes = {
             "sim_bridge_node": processes.start_node("sim_bridge_node", parameters={
                 "seed": SEED, "object_count": OBJECTS, "real_time_factor": 1.0,
-                "state_file": state_file, "stall_exit_s": STALL_EXIT_S}),
+                "state_file": state_file,
+                # killed: the default watchdog (20 s), which must not fire in this run
+                **({"stall_exit_s": STALL_EXIT_S} if how == "stalled" else {})}),
             "planner_node": processes.start_node("planner_node", parameters={
                 "library_grid_points": 1, "rrt_star_budget_s": 0.5,
                 "cache_dir": str(tmp_path / "cache"), "bins_from_perception": True}),
