@@ -115,10 +115,11 @@ def test_killed_node_is_respawned_and_the_run_finishes(ros_context, domain_id, t
     seed = 20 + run
     launches = [NodeLaunch(name, (), respawn=True, respawn_delay_s=1.0, respawn_max_retries=2)
                 for name in WORKING_TOPIC] + [
-        # A write into the port of a process killed while it held that port's lock blocks for
-        # good (Fast DDS's shared memory): the simulator's stall watchdog then ends it, and it
-        # resumes its world (in one suite run it published nothing from about the moment of a
-        # planner's kill on, and the task node waited 600 s for joint states).
+        # A write into the port of a process killed while it held that port's lock can block
+        # for good (Fast DDS's shared memory, the likely cause): the simulator's stall
+        # watchdog then ends it, and it resumes its world (in one suite run it published
+        # nothing from about the moment of a planner's kill on, and the task node waited
+        # 600 s for joint states).
         NodeLaunch("sim_bridge_node", (), respawn=True, respawn_delay_s=1.0,
                    respawn_max_retries=1)]
     got: dict = {"working": []}
