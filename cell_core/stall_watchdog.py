@@ -57,12 +57,14 @@ class StallWatchdog:
 
     def feed(self, limit_s: float | None = None) -> None:
         """The loop made progress. ``limit_s``: this once, allow that long until the next feed
-        (a long step, such as a scene reset); the usual limit again at the next feed."""
+        (a long step, such as a scene reset); the usual limit again at the next feed. Nothing
+        before ``start`` or after ``stop``."""
+        if self._armed_at is None:
+            return
         now = time.monotonic()
         if limit_s is not None:
             self._arm(max(float(limit_s), self.limit_s))
-        elif self._armed_for_s != self.limit_s or self._armed_at is None or \
-                now - self._armed_at >= self.limit_s / 4.0:
+        elif self._armed_for_s != self.limit_s or now - self._armed_at >= self.limit_s / 4.0:
             self._arm(self.limit_s)
 
     def stop(self) -> None:

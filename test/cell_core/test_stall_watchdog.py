@@ -56,7 +56,8 @@ def test_a_loop_that_turns_or_announces_its_long_step_is_left_alone():
             time.sleep(0.9)
             watchdog.feed()
             time.sleep(0.1)
-        time.sleep(0.8)  # stopped: no limit any more
+        watchdog.feed()  # stopped: a late feed arms nothing
+        time.sleep(0.8)  # no limit any more
         print("finished")
     """)
     assert result.returncode == 0, (result.returncode, result.stderr)
