@@ -132,7 +132,7 @@ def pick_outcomes(runs: list[dict], top: int = 12) -> dict:
 
 def descend_retries(runs: list[dict]) -> dict:
     """The descends a retry planned after the first was refused (the task's
-    ``descend_retry``: a cup turn, the other posture, the reach relief), by retry and by what
+    ``descend_retry``: the other posture, the reach relief), by retry and by what
     the attempt then ended in."""
     retries: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for run in runs:

@@ -76,7 +76,6 @@ LIFT_ALSO_FROM_M = 0.008
 LIFT_VERDICT_SHARE = 0.4
 LIFT_VERDICT_POLL_S = 0.02  # [s]
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
-YAW_RETRIES_DEG = (90.0, -90.0, 180.0)  # cup turns tried when a descend cannot be planned
 # In a collision reason: the tool's extrusion, or its cup (cell_core.robot_model's link names)
 EXTRUSION_MARK, CUP_MARK = EXTRUSION_LINK_SUFFIX, CUP_LINK_SUFFIX
 UNREACHABLE = "Cartesian path achieved"  # the planner's reason: the line is blocked or unreachable
@@ -264,9 +263,8 @@ class PickRecord:
     carry_speed: float = 1.0  # share of the joint limits it was lifted, carried and lowered at
     lift_raise_m: float = 0.0  # how much higher than above the source bin its lift ended [m]
     descend_from: str = ""  # named configuration its descend started at
-    # which retry planned its descend after the first was refused (_descend_again): "cup
-    # turned <deg> deg", "other posture" or "reach relief <deg> deg"; "" where the first
-    # was planned
+    # which retry planned its descend after the first was refused (_descend_again): "other
+    # posture" or "reach relief <deg> deg"; "" where the first was planned
     descend_retry: str = ""
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
@@ -614,7 +612,7 @@ class BinTransferProgram:
                 self.failed_attempts += 1
                 self._close(record)
                 if UNREACHABLE in descend.reason:
-                    # No straight approach from above the bin, every cup turn tried: asking
+                    # No straight approach from above the bin, every retry tried: asking
                     # again after another look gives the same answer until the pile changes
                     # (a stir clears the count). The next pick of the same look, at once.
                     attempts_by_object.add(pick["pose"], _name(record),
@@ -1460,12 +1458,11 @@ class BinTransferProgram:
                             world_up_in_tool(contact_world),
                             self.settings.cup_radius_m, self.settings.cup_shear_friction)
 
-    def _pick_poses(self, pick_pose_world, turn_deg: float = 0.0,
-                    relief_deg: float | None = None):
+    def _pick_poses(self, pick_pose_world, relief_deg: float | None = None):
         current = self.io.tool_pose(self.io.named()["above_source"])
         upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg
                                   if relief_deg is None else relief_deg)
-        contact = turned_about_z(keep_yaw(upright, current), np.radians(turn_deg))
+        contact = keep_yaw(upright, current)
         contact = tilted_from_walls(contact, pick_pose_world, self.io.bin_pose("source"),
                                     self.settings.wall_tilt_within_m,
                                     self.settings.wall_tilt_deg, self.settings.wall_tilt_level_deg)
@@ -1540,22 +1537,20 @@ class BinTransferProgram:
         return best
 
     def _descend_again(self, descend, pick, above_source, record, seen=None, detection=None):
-        """After a descend that could not be planned: the cup turned about its axis where the
-        tool itself was in the way (``retry_turns_deg``); where the line from above_source ran
+        """After a descend that could not be planned: where the line from above_source ran
         into a joint limit or a jump, a joint move onto the pick's first waypoint in another
         posture of the arm and straight down from there (the planner's ``via`` does that
-        where its line cannot); then, for any of these refusals (``RELIEF_HELPS``), the face
-        approached closer to vertical (``reach_tilt_reliefs_deg``, each in turn), where that
-        changes the pose. Returns the last descend tried and its pick; the retry that planned
-        it is kept in ``record.descend_retry``."""
+        where its line cannot); then, for those refusals and for the tool's extrusion or cup
+        against a wall (``RELIEF_HELPS``), the face approached closer to vertical
+        (``reach_tilt_reliefs_deg``, each in turn), where that changes the pose. Returns the
+        last descend tried and its pick; the retry that planned it is kept in
+        ``record.descend_retry``.
+
+        The cup is not turned about its axis (until this stop it was, 90, -90 and 180 deg,
+        where the extrusion touched a wall): extrusion and cup are cylinders on that axis,
+        so a turn moves neither, and in the 300- and 600-pick soaks since 22c7760 no turn
+        planned a descend; each cost three planning requests while the arm waited."""
         settings = self.settings
-        for turn_deg in retry_turns_deg(descend.reason):
-            pick = self._pick_poses(pick["pose"], turn_deg)
-            descend = self._wait_plan(self._request_descend(above_source, pick), record,
-                                      "descend")
-            if not descend.failed:
-                record.descend_retry = f"cup turned {turn_deg:g} deg"
-                return descend, pick
         if OUT_OF_REACH in descend.reason or JOINT_JUMP in descend.reason:
             waypoints = self._approach_waypoints(pick, seen, detection) \
                 if detection is not None else [pick["pre"], pick["contact"]]
@@ -1609,14 +1604,6 @@ def suction_on_after_s(times_s, tips_world, above_source_xyz_world,
     halfway = np.flatnonzero(distances_m <= 0.5 * distances_m[0])
     index = int(halfway[0]) if len(halfway) else int(np.argmin(distances_m))
     return float(times_s[index])
-
-
-def retry_turns_deg(descend_reason: str) -> tuple[float, ...]:
-    """Cup turns to try after a descend that could not be planned. The cup is round: the same
-    pick turned about its axis moves the tool's own shape, which may clear a wall the tool
-    touched. It moves only the last joint, so it cannot cure a pose out of reach or an elbow
-    in the way; in the benches it never did, and each try kept the arm waiting."""
-    return YAW_RETRIES_DEG if EXTRUSION_MARK in descend_reason else ()
 
 
 def _name(record: PickRecord) -> str | None:

@@ -95,9 +95,9 @@ def test_descends_a_retry_planned_are_counted_by_retry_and_by_how_they_ended():
              {"result": "transferred", "descend_retry": "other posture"},
              {"result": "no_seal", "descend_retry": "other posture"},
              {"result": "transferred", "descend_retry": "reach relief"},
-             {"result": "plan_failed"}, {"result": None, "descend_retry": "cup turned 90 deg"}]
+             {"result": "plan_failed"}, {"result": None, "descend_retry": "reach relief 13 deg"}]
     assert descend_retries([{"picks": picks}, {"picks": picks[1:2]}]) == {
-        "cup turned 90 deg": {"unfinished": 1},
+        "reach relief 13 deg": {"unfinished": 1},
         "other posture": {"transferred": 2, "no_seal": 1},
         "reach relief": {"transferred": 1}}
 

@@ -14,7 +14,6 @@ from task_node.program import (
     PickRecord,
     TaskFailed,
     TaskSettings,
-    retry_turns_deg,
 )
 
 
@@ -494,17 +493,6 @@ def test_a_detection_key_from_elsewhere_on_the_topic_is_oldest_not_an_error():
     assert stamp_s("perception_node") == float("-inf")
 
 
-def test_the_cup_is_turned_only_when_the_tool_itself_was_in_the_way():
-    tool = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
-            "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
-    assert retry_turns_deg(tool) == (90.0, -90.0, 180.0)
-    for reach in ("Cartesian path achieved 47.7 % of the line: waypoint 0: collision "
-                  "lbr_iiwa_link_5 - lbr_iiwa_link_7 (0.3 mm)",
-                  "Cartesian path achieved 62.6 % of the line: waypoint 0: IK did not converge "
-                  "in 100 iterations: 0.6 mm and 0.05 deg from the pose"):
-        assert retry_turns_deg(reach) == ()
-
-
 def test_an_object_held_with_the_cup_down_in_a_bin_is_let_go_there_before_any_move():
     # The fake's cup is at (0, 0, 0.1): down in a bin around the origin, rim at 0.17.
     inside = ("source", 0.0, 0.0, 0.5, 0.1, 0.05, 0.17)
@@ -886,8 +874,8 @@ def test_the_configuration_where_a_descend_meets_the_face_is_found_on_its_path()
 def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     """IK found no pose on the line (a joint limit): the face approached up to the seal's
     limit less a margin from its normal, once; a blocked line (a collision of the arm) is
-    not asked again, and a tool collision is tried with the cup turned as before, then with
-    the relief; the cup itself in the way, with the relief at once. Before the relief, the
+    not asked again; the tool's extrusion or its cup in the way, with the relief at once (a
+    turn about the cup's axis moves neither: not tried). Before the relief, the
     same pick in another posture of the arm (a via request) where the line met a joint limit
     or jumped."""
 
@@ -967,17 +955,17 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     io, record, descend, _ = retried("Cartesian path achieved 60.1 % of the line: waypoint 0: "
                                      "collision lbr_iiwa_link_4 - source_bin (-1.0 mm)", [])
     assert descend is failed and io.asked == [] and record.descend_retry == ""
-    # The tool in the way: the cup turns, first 90 deg, and the first that plans is taken.
+    # The tool's extrusion in the way: no cup turn, no other posture; at once the face closer
+    # to vertical, the tool leaning less toward the wall.
     tool_collision = ("Cartesian path achieved 76.9 % of the line: waypoint 0: collision "
                       "lbr_iiwa_tool_extrusion - source_bin (-0.5 mm)")
-    io, record, descend, _ = retried(tool_collision, [tool_collision, ""])
-    assert not descend.failed and len(io.asked) == 2
-    assert record.descend_retry == "cup turned -90 deg"  # 90 collided, then -90 planned
-    # No turn clears it: the face closer to vertical, the tool leaning less toward the wall.
-    io, record, descend, again = retried(tool_collision, [tool_collision] * 3 + [""])
-    assert not descend.failed and len(io.asked) == 4 and "via=" not in io.options[3]
+    io, record, descend, again = retried(tool_collision, [""])
+    assert not descend.failed and len(io.asked) == 1 and "via=" not in io.options[0]
     assert record.descend_retry == "reach relief 12 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(18.0)
+    # ... not turned about its axis: the pose the relief alone gives
+    np.testing.assert_allclose(again["contact"],
+                               task._pick_poses(face, relief_deg=12.0)["contact"])
     # The cup itself against the wall: no turn (round and on the axis, a turn moves none of
     # it), at once the face closer to vertical, each relief in turn.
     cup_collision = ("Cartesian path achieved 88.2 % of the line: waypoint 1: collision "
@@ -1002,8 +990,8 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     io, record, descend, again = retried(out_of_reach, [out_of_reach], level_pick)
     assert descend.failed and len(io.asked) == 1 and "via=above_source" in io.options[0]
     assert again is level_pick and record.descend_retry == ""
-    io, record, descend, again = retried(tool_collision, [tool_collision] * 3, level_pick)
-    assert descend.failed and len(io.asked) == 3 and record.descend_retry == ""  # turns only
+    io, record, descend, again = retried(tool_collision, [], level_pick)
+    assert descend.failed and io.asked == [] and record.descend_retry == ""  # nothing to try
 
 
 def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm_descends():
