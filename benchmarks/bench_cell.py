@@ -208,6 +208,7 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
     # from the latter)
     result["start_lags_s"] = report.get("start_lags_s", [])
     result["unholdable_picks"] = report.get("unholdable_picks", [])
+    result["out_of_reach_put_off"] = report.get("out_of_reach_put_off", 0)
     return result
 
 

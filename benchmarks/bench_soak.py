@@ -180,6 +180,9 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "descends_refused": refused,
         # picks the task left out, the object too heavy for the cup held so (not attempts)
         "picks_left_out_unholdable": sum(len(r.get("unholdable_picks", [])) for r in runs),
+        # picks the task put off as out of the arm's reach (task_node/reach.py), per look: an
+        # object seen in three looks counts three times (not attempts)
+        "picks_put_off_out_of_reach": sum(r.get("out_of_reach_put_off", 0) for r in runs),
         "success_rate_of_descends": (attempts - failed) / descended if descended > 0 else None,
         "objects_total": sum(r["objects_total"] for r in runs),
         "objects_transferred": sum(r["objects_transferred"] for r in runs),

@@ -32,6 +32,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from cell_core.arm_controller import joint_limits_for
 from cell_core.bin_markers import bin_poses_from_markers
 from cell_core.description import BinPose, load_cell_description
 from cell_core.errors import CellError
@@ -56,6 +57,7 @@ from task_node.camera_view import TOOL_MARGIN_M as TOOL_VIEW_MARGIN_M
 from task_node.camera_view import BinView, arm_spheres
 from task_node.grasp import SeenObject
 from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
+from task_node.reach import ReachShapeError, WristReach
 from task_node.request_store import STORE_HORIZON_S, expired, stamp_s
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -201,6 +203,12 @@ class TaskNode(Node):
         self.cell = load_cell_description(values["cell_description"] or None)
         self.arm = self.cell.arm
         self.kinematics = ArmKinematics(self.arm)
+        limits = joint_limits_for(self.cell)
+        try:  # picks out of it are put off before the planner is asked (task_node/reach.py)
+            self.wrist_reach = WristReach.of(self.kinematics, limits.lower_rad, limits.upper_rad)
+        except ReachShapeError as error:
+            self.wrist_reach = None
+            self.get_logger().warning(f"every pick goes to the planner unchecked: {error}")
         target = self.cell.bins["target"]
         self.settings = TaskSettings(
             mode=values["mode"], time_limit_s=values["time_limit_s"],
@@ -298,7 +306,7 @@ class TaskNode(Node):
                 raise TaskFailed(f"run {self._runs} is still going ({self.program.phase.value})")
             self._runs += 1
             self._run_counts = (self._estop_presses, self.estop_interruptions)
-            self.program = BinTransferProgram(self, self.settings)
+            self.program = BinTransferProgram(self, self.settings, self.wrist_reach)
             self._thread = threading.Thread(target=self._run, name=f"task_run_{self._runs}",
                                             daemon=True)
             self._thread.start()
@@ -1035,6 +1043,7 @@ class TaskNode(Node):
             "driver_losses": list(self.driver_losses),
             "stirs": [vars(r) for r in program.stir_records],
             "unholdable_picks": list(program.unholdable_picks),
+            "out_of_reach_put_off": program.out_of_reach_put_off,
             "end_s": self.now_s(),
             "estop_presses": self._estop_presses - self._run_counts[0],
             "estop_interruptions": self.estop_interruptions - self._run_counts[1],

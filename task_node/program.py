@@ -64,6 +64,7 @@ from task_node.placement import (
     footprint_axis_world,
     straight_down_from_z,
 )
+from task_node.reach import WristReach
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 PASSES_WITHIN_M = 0.002  # a planned path passes a pose this near it [m]
@@ -75,6 +76,10 @@ LIFT_ALSO_FROM_M = 0.008
 # held body are asked for where it was refused (the planner refuses a lift in ~30 ms) [1].
 LIFT_VERDICT_SHARE = 0.4
 LIFT_VERDICT_POLL_S = 0.02  # [s]
+# A pick whose wrist centre lies up to this far outside the arm's reach is still asked for:
+# on 200 random tilted faces the planner planned none beyond 0, and every refusal but two lay
+# beyond 5 mm (task_node/reach.py) [m].
+REACH_DOUBT_M = 0.005
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 # In a collision reason: the tool's extrusion, or its cup (cell_core.robot_model's link names)
 EXTRUSION_MARK, CUP_MARK = EXTRUSION_LINK_SUFFIX, CUP_LINK_SUFFIX
@@ -274,15 +279,20 @@ class PickRecord:
 
 
 class BinTransferProgram:
-    def __init__(self, io, settings: TaskSettings):
+    def __init__(self, io, settings: TaskSettings, reach: WristReach | None = None):
         self.io = io
         self.settings = settings
+        # Where the arm can put its wrist (task_node/reach.py): a pick out of it at every
+        # approach tilt is put off while a stir is left; None: every pick goes to the planner.
+        self.reach = reach
         self.phase = Phase.STARTING
         self.picks: list[PickRecord] = []
         self.transferred = 0
         self.failed_attempts = 0
         # picks left out because the cup could not carry the object held so (max_still_load_share)
         self.unholdable_picks: list[dict] = []
+        self.out_of_reach_put_off = 0  # picks not asked for: out of reach (_beyond_reach_m)
+        self.out_of_reach_last_look: list = []
         # the picks of the last look the task itself left out, and why (for the stop reason)
         self.left_out_last_look: list[str] = []
         self.stop_reason = ""
@@ -920,8 +930,9 @@ class BinTransferProgram:
 
     def _stir(self, detection, above_source, index: int) -> None:
         """Recovery when objects are seen but none can be picked (a box leaning on a wall past
-        the seal's tilt, picks out of reach): a slow straight push through a seen object (the
-        highest first, the next highest at the next stir: ``stir_target``) toward the bin's
+        the seal's tilt, picks out of reach): a slow straight push through a seen object (one
+        the last look put off as out of the arm's reach, else the highest first, the next
+        highest at the next stir: ``stir_target``) toward the bin's
         centre (or away from it, where the wall leaves no room to start),
         as the puzzle system mixes its pieces, and back over the bin. Recorded in the report's
         ``stirs``, not as a pick attempt."""
@@ -932,7 +943,10 @@ class BinTransferProgram:
         over = io.tool_pose(above_source)
         centre_xy = over[:2, 3]
         if detection.objects:
-            target = stir_target(detection.objects, len(self.stir_records) - 1)
+            # An object put off as out of the arm's reach is the one to move (toward the bin's
+            # centre: away from the base where it lay too near it, toward it on the far side)
+            target = stir_target(self.out_of_reach_last_look or detection.objects,
+                                 len(self.stir_records) - 1)
             record.object_name = target.name
             target_xy, push_z = target.pose_world[:2, 3], target.pose_world[2, 3]
         else:  # seen occupied, nothing fitted: through the middle, low
@@ -1413,6 +1427,7 @@ class BinTransferProgram:
         (task_node.attempts)."""
         allowed = []
         self.left_out_last_look = []
+        self.out_of_reach_last_look = []  # the objects of those put off as out of reach
         for pick_pose in detection.picks:
             seen = object_at(pick_pose, detection.objects)
             name = seen.name if seen else None
@@ -1428,12 +1443,36 @@ class BinTransferProgram:
                     f"{name}: the cup could not hold it still there ({held['still_load_n']} N "
                     f"> {held['limit_n']} N, cup tilted {held['tilt_deg']} deg)")
                 continue
+            beyond_m = self._beyond_reach_m(pick_pose)
+            if beyond_m > REACH_DOUBT_M and len(self.stir_records) < self.settings.max_stirs:
+                # Not asked for: the planner would refuse it, a failed attempt, and the pile
+                # must change first (another object out, or a stir moves it). Once no stir is
+                # left, the planner is asked (it has the last word).
+                self.out_of_reach_put_off += 1
+                if seen is not None:
+                    self.out_of_reach_last_look.append(seen)
+                self.left_out_last_look.append(
+                    f"{name or 'unknown'}: out of the arm's reach at every approach tilt (its "
+                    f"wrist {1000 * beyond_m:.0f} mm outside where the arm can put it)")
+                continue
             if not attempts_by_object.deferred(pick_pose, name):
                 return pick, seen
             allowed.append((pick, seen))
         if allowed:
             return allowed[0]
         return None
+
+    def _beyond_reach_m(self, pick_pose_world) -> float:
+        """How far outside the arm's reach (``reach``: its wrist centre's shell) the pick's
+        contact or approach start lies at the best of the approach tilts the task may ask for
+        (the usual relief and ``reach_tilt_reliefs_deg``) [m]; 0 or less: within it at one
+        (and always where no reach is known)."""
+        if self.reach is None:
+            return 0.0
+        reliefs = (None, *self.settings.reach_tilt_reliefs_deg)
+        return min(max(self.reach.beyond_m(poses["contact"]), self.reach.beyond_m(poses["pre"]))
+                   for poses in (self._pick_poses(pick_pose_world, relief_deg=relief)
+                                 for relief in reliefs))
 
     def _unholdable(self, seen, contact_world: np.ndarray) -> dict | None:
         """Where the cup, sealed at ``contact_world``, could not hold ``seen`` still with the

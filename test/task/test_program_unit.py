@@ -651,6 +651,55 @@ def test_each_stir_of_a_run_pushes_the_next_highest_object():
     assert [stir_target(objects, k).name for k in range(4)] == ["high", "middle", "low", "high"]
 
 
+def test_a_stir_pushes_an_object_put_off_as_out_of_reach_before_the_highest():
+    """Put off as out of the arm's reach, an object is the one the stir moves, toward the
+    bin's centre; the highest otherwise."""
+    from task_node.grasp import SeenObject
+
+    class StirIo(FakeIo):
+        def __init__(self):
+            super().__init__({"stir": ["ok"] * 2, "onto": ["ok"] * 2})
+            self.pushes = []
+
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+        def tool_pose(self, q):
+            pose = np.diag([1.0, -1.0, -1.0, 1.0])
+            pose[:3, 3] = (0.45, -0.35, 0.45)  # over the bin's centre
+            return pose
+
+        def current_q(self):
+            return np.zeros(7)
+
+        def plan_cartesian(self, start, poses, options):
+            self.pushes.append([np.asarray(p)[:3, 3] for p in poses])
+            return "stir"
+
+        def plan_joint(self, start, goal, options):
+            return "onto"
+
+        def report_phase(self, phase, program):
+            pass
+
+    def seen(name, x, z):
+        pose = np.eye(4)
+        pose[:3, 3] = (x, -0.35, z)
+        return SeenObject(name, pose, np.array([0.05, 0.05, 0.05]), False)
+
+    high, low = seen("jar", 0.55, 0.12), seen("cube", 0.33, 0.03)
+    detection = type("D", (), {"objects": [high, low], "picks": []})()
+    io = StirIo()
+    task = BinTransferProgram(io, TaskSettings())
+    task._stir(detection, np.zeros(7), 1)
+    assert io.pushes[-1][1][0] > 0.55  # through the jar, from beyond it
+    task = BinTransferProgram(io, TaskSettings())
+    task.out_of_reach_last_look = [low]
+    task._stir(detection, np.zeros(7), 1)
+    start, end = io.pushes[-1][1], io.pushes[-1][2]
+    assert start[0] < 0.33 < end[0] and end[2] == pytest.approx(0.03)  # out, toward the centre
+
+
 def test_a_lift_that_ends_in_another_posture_is_followed_by_a_joint_move_onto_above_source():
     class PostureIo(FakeIo):
         def current_q(self):
@@ -822,6 +871,60 @@ def test_a_pick_the_cup_could_not_hold_the_object_by_is_left_out_and_recorded():
     detection.picks, detection.objects = [tilted_face], [unknown]
     assert task._choose(detection, AttemptCounts())[1].name == "unknown"
     assert len(task.unholdable_picks) == 1
+
+
+def test_a_pick_out_of_the_arms_reach_at_every_tilt_is_put_off_until_no_stir_is_left():
+    """The wrist's reach (task_node/reach.py) says a pick cannot be reached at any approach
+    tilt the task may ask for: it is not asked for (the planner would refuse it, a failed
+    attempt), another is chosen, and with none left the look finds nothing pickable (a stir
+    follows); once no stir is left the planner is asked all the same. A pick reached only at
+    the reach relief is chosen."""
+    from task_node.grasp import SeenObject
+
+    class ChooseIo(HoldingIo):
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+    class Reach:  # out of reach near the base, or with the tool more than 20 deg off down
+        def beyond_m(self, pose):
+            tilt_deg = np.degrees(np.arccos(-pose[2, 2]))
+            return 0.05 if pose[0, 3] < 0.45 or tilt_deg > 20.0 else -0.1
+
+    def face(x, tilt_deg=0.0):
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.from_euler("x", tilt_deg, degrees=True).as_matrix() @ \
+            np.diag([1.0, -1.0, -1.0])
+        pose[:3, 3] = (x, 0.0, 0.10)
+        return pose
+
+    def cube(x):
+        pose = np.eye(4)
+        pose[:3, 3] = (x, 0.0, 0.075)
+        return SeenObject("cube", pose, np.array((0.05,) * 3), False)
+
+    near, far = face(0.40), face(0.55)
+    detection = type("D", (), {"picks": [near, far], "objects": [cube(0.40), cube(0.55)]})()
+    settings = TaskSettings(max_stirs=2, approach_tilt_relief_deg=7.0,
+                            reach_tilt_reliefs_deg=(10.0, 13.0))
+    task = BinTransferProgram(ChooseIo(), settings, Reach())
+    pick, _ = task._choose(detection, AttemptCounts())
+    np.testing.assert_allclose(pick["pose"], far)
+    [why] = task.left_out_last_look
+    assert why.startswith("cube: out of the arm's reach at every approach tilt")
+    assert "50 mm outside" in why and task.out_of_reach_put_off == 1
+    detection.picks = [near]
+    assert task._choose(detection, AttemptCounts()) is None  # nothing pickable: a stir next
+    task.stir_records = [PickRecord(1, result="stir"), PickRecord(2, result="stir")]
+    pick, _ = task._choose(detection, AttemptCounts())  # no stir left: the planner decides
+    np.testing.assert_allclose(pick["pose"], near)
+    # 30 deg: 23 at the usual relief, out; 17 at the 13 deg relief, in: chosen.
+    task = BinTransferProgram(ChooseIo(), settings, Reach())
+    detection.picks = [face(0.55, 30.0)]
+    assert task._choose(detection, AttemptCounts()) is not None
+    detection.picks = [face(0.55, 36.0)]  # 23 deg at the 13 deg relief: out
+    assert task._choose(detection, AttemptCounts()) is None
+    # Without a reach (an arm of another kind) every pick goes to the planner.
+    assert BinTransferProgram(ChooseIo(), settings)._choose(detection, AttemptCounts())
 
 
 class PickRecordStub:
