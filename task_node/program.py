@@ -753,6 +753,7 @@ class BinTransferProgram:
                 io.set_suction(False)
                 self._retreat(lift, lift_path, above_source, record)
                 record.result = "no_seal"
+                record.add_note(self._unsealed(pick, at_contact, detection))
                 self.failed_attempts += 1
                 attempts_by_object.add(pick["pose"], _name(record))
                 self._close(record)
@@ -1461,6 +1462,20 @@ class BinTransferProgram:
         if allowed:
             return allowed[0]
         return None
+
+    def _unsealed(self, pick, at_contact_q, detection) -> str:
+        """Where a cup that found no seal stood against its pick, for the report: stopped
+        short of the descend's end, it met something first (another object, a wall, an edge);
+        at the end, nothing was under the lip where the look saw the face."""
+        contact = pick["contact"]
+        stood = self.io.tool_pose(at_contact_q)
+        short_m = float((contact[:3, 3] - stood[:3, 3]) @ contact[:3, 2])
+        x, y, z = contact[:3, 3]
+        seen_s = getattr(detection, "image_stamp_s", None)
+        return (f"no seal: the cup stopped {1000 * short_m:.0f} mm short of the descend's end "
+                f"at ({x:.3f}, {y:.3f}, {z:.3f}) m, tilted {tilt_from_down_deg(contact):.1f} "
+                "deg" + ("" if seen_s is None else f", the face seen in the frame of "
+                         f"{seen_s:.3f} s"))
 
     def _beyond_reach_m(self, pick_pose_world) -> float:
         """How far outside the arm's reach (``reach``: its wrist centre's shell) the pick's

@@ -700,6 +700,25 @@ def test_a_stir_pushes_an_object_put_off_as_out_of_reach_before_the_highest():
     assert start[0] < 0.33 < end[0] and end[2] == pytest.approx(0.03)  # out, toward the centre
 
 
+def test_a_pick_without_a_seal_says_where_the_cup_stopped_against_the_descends_end():
+    class DownIo(FakeIo):
+        def tool_pose(self, q):  # configurations are tool positions, the tool pointing down
+            pose = np.diag([1.0, -1.0, -1.0, 1.0])
+            pose[:3, 3] = np.asarray(q, dtype=float)[:3]
+            return pose
+
+    contact = np.diag([1.0, -1.0, -1.0, 1.0])
+    contact[:3, 3] = (0.45, -0.30, 0.08)
+    task = BinTransferProgram(DownIo({}), TaskSettings())
+    seen = type("D", (), {"image_stamp_s": 812.25})()
+    stopped_early = task._unsealed({"contact": contact}, np.array([0.45, -0.30, 0.113]), seen)
+    assert stopped_early.startswith("no seal: the cup stopped 33 mm short of the descend's end")
+    assert "(0.450, -0.300, 0.080) m, tilted 0.0 deg" in stopped_early
+    assert stopped_early.endswith("the face seen in the frame of 812.250 s")
+    at_end = task._unsealed({"contact": contact}, np.array([0.45, -0.30, 0.08]), object())
+    assert "stopped 0 mm short" in at_end and "frame" not in at_end
+
+
 def test_a_lift_that_ends_in_another_posture_is_followed_by_a_joint_move_onto_above_source():
     class PostureIo(FakeIo):
         def current_q(self):
