@@ -16,7 +16,7 @@ and still held: ``deferred``):
 the next pick goes to another object where a look offers one, and the pile around the first
 changes before it is tried again (the shoe box above came out once the objects leaning on it
 were gone). Where a look offers only objects put off, they are tried: putting off reorders,
-only the limit leaves an object in the bin.
+only the limit leaves an object in the bin, until a stir pushes near it (``clear_near``).
 """
 
 from __future__ import annotations
@@ -85,6 +85,24 @@ class AttemptCounts:
 
     def clear(self) -> None:
         self._entries.clear()
+
+    def clear_near(self, start_xy, end_xy, within_m: float) -> int:
+        """Forget the objects last picked within ``within_m`` (horizontally) of the segment
+        from ``start_xy`` to ``end_xy`` [m, world], the line a push swept: they were moved.
+        The others keep their counts. Returns how many were forgotten."""
+        start, end = np.asarray(start_xy, dtype=float)[:2], np.asarray(end_xy, dtype=float)[:2]
+        segment = end - start
+        length_sq = float(segment @ segment)
+        kept = []
+        for entry in self._entries:
+            xy = entry.xyz_world[:2]
+            t = 0.0 if length_sq == 0.0 else float(np.clip((xy - start) @ segment / length_sq,
+                                                           0.0, 1.0))
+            if np.linalg.norm(start + t * segment - xy) > within_m:
+                kept.append(entry)
+        forgotten = len(self._entries) - len(kept)
+        self._entries = kept
+        return forgotten
 
     def __len__(self) -> int:
         return len(self._entries)

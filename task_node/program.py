@@ -80,6 +80,11 @@ LIFT_VERDICT_POLL_S = 0.02  # [s]
 # on 200 random tilted faces the planner planned none beyond 0, and every refusal but two lay
 # beyond 5 mm (task_node/reach.py) [m].
 REACH_DOUBT_M = 0.005
+# After a stir, the failed attempts of the objects this near the line it pushed along are
+# forgotten (the push moved them, or what they leaned on); the others stay where they failed,
+# and keep their counts. Forgetting every count, a soap bar the cup could not seal on where it
+# lay was tried again after each stir, 12 times (seed 1036 of the soak at d5661b1) [m].
+STIR_MOVES_WITHIN_M = 0.10
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 # In a collision reason: the tool's extrusion, or its cup (cell_core.robot_model's link names)
 EXTRUSION_MARK, CUP_MARK = EXTRUSION_LINK_SUFFIX, CUP_LINK_SUFFIX
@@ -292,7 +297,7 @@ class BinTransferProgram:
         # picks left out because the cup could not carry the object held so (max_still_load_share)
         self.unholdable_picks: list[dict] = []
         self.out_of_reach_put_off = 0  # picks not asked for: out of reach (_beyond_reach_m)
-        self.out_of_reach_last_look: list = []
+        self.stuck_last_look: list = []  # objects the last look left out (the stir's targets)
         # the picks of the last look the task itself left out, and why (for the stop reason)
         self.left_out_last_look: list[str] = []
         self.stop_reason = ""
@@ -586,8 +591,9 @@ class BinTransferProgram:
                         continue
                     # Move the clutter, then look again.
                     if len(self.stir_records) < settings.max_stirs:
-                        self._stir(detection, above_source, index)
-                        attempts_by_object.clear()  # what failed before lies elsewhere now
+                        swept = self._stir(detection, above_source, index)
+                        if swept is not None:  # what failed along the push lies elsewhere now
+                            attempts_by_object.clear_near(*swept, STIR_MOVES_WITHIN_M)
                         unpickable_in_a_row = 0
                         detection_key = self._sense(io.now_s())
                         continue
@@ -929,14 +935,16 @@ class BinTransferProgram:
         self._enter(Phase.DONE)
         return self.stop_reason
 
-    def _stir(self, detection, above_source, index: int) -> None:
+    def _stir(self, detection, above_source, index: int):
         """Recovery when objects are seen but none can be picked (a box leaning on a wall past
-        the seal's tilt, picks out of reach): a slow straight push through a seen object (one
-        the last look put off as out of the arm's reach, else the highest first, the next
-        highest at the next stir: ``stir_target``) toward the bin's
+        the seal's tilt, picks out of reach): a slow straight push through a seen object (of
+        those the last look left out, over their attempt limit or out of the arm's reach, where
+        it left any out, else of all: the highest first, the next highest at the next stir,
+        ``stir_target``) toward the bin's
         centre (or away from it, where the wall leaves no room to start),
         as the puzzle system mixes its pieces, and back over the bin. Recorded in the report's
-        ``stirs``, not as a pick attempt."""
+        ``stirs``, not as a pick attempt. Returns the (start, end) xy [m, world] the push swept
+        at the pushing height, or None where no push ran (nothing moved)."""
         io, settings = self.io, self.settings
         record = PickRecord(index, started_s=io.now_s(), result="stir")
         self.stir_records.append(record)  # not a pick attempt
@@ -944,9 +952,13 @@ class BinTransferProgram:
         over = io.tool_pose(above_source)
         centre_xy = over[:2, 3]
         if detection.objects:
-            # An object put off as out of the arm's reach is the one to move (toward the bin's
-            # centre: away from the base where it lay too near it, toward it on the far side)
-            target = stir_target(self.out_of_reach_last_look or detection.objects,
+            # The objects the last look left out are the ones to move, each stir the next of
+            # them: those over their attempt limit, and those put off as out of the arm's reach
+            # (toward the bin's centre: away from the base where one lay too near it, toward it
+            # on the far side). Pushing only those put off, at d5661b1, left a soap bar that
+            # failed to seal where it lay to be tried again after each stir, 12 times (seed
+            # 1036 of its soak).
+            target = stir_target(self.stuck_last_look or detection.objects,
                                  len(self.stir_records) - 1)
             record.object_name = target.name
             target_xy, push_z = target.pose_world[:2, 3], target.pose_world[2, 3]
@@ -975,6 +987,7 @@ class BinTransferProgram:
                 "stir")
             if not plan.failed:
                 break
+        swept = None
         if plan.failed:
             record.result = "stir_failed"
             record.note = f"no push could be planned: {plan.reason}"
@@ -985,9 +998,11 @@ class BinTransferProgram:
                 record.result = "stir_failed"
                 record.note = str(error)
             else:
+                swept = (points[1][:2, 3], points[2][:2, 3])
                 self._execute_replanning(None, lambda: io.plan_joint(
                     io.current_q(), above_source, "start=planned"), "to source", record)
         self._close(record)
+        return swept
 
     def _held_after_lift(self, record: PickRecord, pick, attempts_by_object: dict, lifted,
                          above_source) -> bool:
@@ -1428,7 +1443,8 @@ class BinTransferProgram:
         (task_node.attempts)."""
         allowed = []
         self.left_out_last_look = []
-        self.out_of_reach_last_look = []  # the objects of those put off as out of reach
+        # the objects of those left out for their failed attempts or put off as out of reach
+        self.stuck_last_look = []
         for pick_pose in detection.picks:
             seen = object_at(pick_pose, detection.objects)
             name = seen.name if seen else None
@@ -1436,6 +1452,8 @@ class BinTransferProgram:
             if failures >= self.settings.max_attempts_per_object:
                 self.left_out_last_look.append(
                     f"{name or 'unknown'}: {failures} failed attempts or out of reach")
+                if seen is not None:
+                    self.stuck_last_look.append(seen)
                 continue
             pick = self._pick_poses(pick_pose)
             held = self._unholdable(seen, pick["contact"])
@@ -1451,7 +1469,7 @@ class BinTransferProgram:
                 # left, the planner is asked (it has the last word).
                 self.out_of_reach_put_off += 1
                 if seen is not None:
-                    self.out_of_reach_last_look.append(seen)
+                    self.stuck_last_look.append(seen)
                 self.left_out_last_look.append(
                     f"{name or 'unknown'}: out of the arm's reach at every approach tilt (its "
                     f"wrist {1000 * beyond_m:.0f} mm outside where the arm can put it)")

@@ -53,3 +53,16 @@ def test_an_object_that_failed_is_put_off_until_another_comes_out():
     counts.pile_changed()
     assert not counts.deferred(_at(0.40, -0.20, 0.12), "shoe_box")
     assert counts.failures(_at(0.40, -0.20, 0.12), "shoe_box") == 1  # the count stays
+
+
+def test_a_push_forgets_the_failures_of_the_objects_along_it_only():
+    counts = AttemptCounts()
+    counts.add(_at(0.40, -0.30, 0.05), "soap_bar", failures=3)  # on the push's line
+    counts.add(_at(0.52, -0.38, 0.05), "cube", failures=3)  # 8 cm beyond its end
+    counts.add(_at(0.602, -0.30, 0.05), "jar", failures=3)  # 10.2 cm beyond its end
+    forgotten = counts.clear_near((0.30, -0.30), (0.50, -0.30), within_m=0.10)
+    assert forgotten == 2 and len(counts) == 1
+    assert counts.failures(_at(0.40, -0.30, 0.05), "soap_bar") == 0
+    assert counts.failures(_at(0.52, -0.38, 0.05), "cube") == 0
+    assert counts.failures(_at(0.602, -0.30, 0.05), "jar") == 3  # not moved: still left out
+    assert counts.clear_near((0.30, -0.30), (0.30, -0.30), within_m=0.10) == 0  # a point

@@ -651,9 +651,9 @@ def test_each_stir_of_a_run_pushes_the_next_highest_object():
     assert [stir_target(objects, k).name for k in range(4)] == ["high", "middle", "low", "high"]
 
 
-def test_a_stir_pushes_an_object_put_off_as_out_of_reach_before_the_highest():
-    """Put off as out of the arm's reach, an object is the one the stir moves, toward the
-    bin's centre; the highest otherwise."""
+def test_a_stir_pushes_an_object_the_look_left_out_before_the_highest():
+    """Put off as out of the arm's reach or over its attempt limit, an object is the one the
+    stir moves, toward the bin's centre; the highest otherwise."""
     from task_node.grasp import SeenObject
 
     class StirIo(FakeIo):
@@ -694,10 +694,19 @@ def test_a_stir_pushes_an_object_put_off_as_out_of_reach_before_the_highest():
     task._stir(detection, np.zeros(7), 1)
     assert io.pushes[-1][1][0] > 0.55  # through the jar, from beyond it
     task = BinTransferProgram(io, TaskSettings())
-    task.out_of_reach_last_look = [low]
+    task.stuck_last_look = [low]  # put off as out of reach (or over its attempt limit)
     task._stir(detection, np.zeros(7), 1)
     start, end = io.pushes[-1][1], io.pushes[-1][2]
     assert start[0] < 0.33 < end[0] and end[2] == pytest.approx(0.03)  # out, toward the centre
+    # Over its attempt limit, the look leaves it out, and it is the one the stir moves.
+    low_pick = np.diag([1.0, -1.0, -1.0, 1.0])
+    low_pick[:3, 3] = (0.33, -0.35, 0.055)
+    detection.picks = [low_pick]
+    attempts = AttemptCounts()
+    attempts.add(low_pick, "cube", failures=3)
+    task = BinTransferProgram(io, TaskSettings(max_attempts_per_object=3))
+    assert task._choose(detection, attempts) is None
+    assert task.stuck_last_look == [low]
 
 
 def test_a_pick_without_a_seal_says_where_the_cup_stopped_against_the_descends_end():
