@@ -46,6 +46,7 @@ HOLD_FORCE_FACTOR = 4.0  # the hold constraint's force limit, in holding forces 
 CUP_SHEAR_FRICTION = 0.5
 RAY_COUNT = 16
 RAY_RADIUS_FRACTION = 0.85
+AXIS_PROBE_M = 0.3  # a cup without a seal looks this far on along its axis for what was there
 ACCELERATION_FILTER_S = 0.02
 SLIP_WINDOW_S = (0.3, 2.0)
 
@@ -97,6 +98,11 @@ class SealMiss:
     best: SealProbe
     object_index: int | None
     tool_xyz_world: tuple[float, float, float]
+    # Where no lip ray reached an object: the first body on the cup's axis ahead of the lip
+    # centre, and how far on (within AXIS_PROBE_M; "" where none): an object lower than the
+    # look saw it, or the floor where it was not there at all.
+    ahead_label: str = ""
+    ahead_m: float = float("nan")
 
 
 def lip_plane(points_world: np.ndarray, axis: np.ndarray) -> tuple[float, float]:
@@ -128,8 +134,11 @@ def seal_miss_text(miss: SealMiss, drops, tool: SuctionCupDescription) -> str:
     where = np.round(miss.tool_xyz_world, 3).tolist()
     head = f"suction on from sim {miss.since_s:.2f} to {miss.until_s:.2f} s without a seal"
     if best.body_id is None or miss.object_index is None:
+        ahead = f"the first body on the cup's axis {miss.ahead_label}, " \
+            f"{1000 * miss.ahead_m:.0f} mm on" if miss.ahead_label else \
+            f"no body on the cup's axis within {1000 * AXIS_PROBE_M:.0f} mm"
         return f"{head}: no lip ray reached an object; the lip centre at {where} m as the " \
-            "suction went off"
+            f"suction went off, {ahead}"
     name = drops[miss.object_index].model_name if miss.object_index < len(drops) else "?"
     if best.rays_on_body < 3:
         why = "too few to lay a plane through"
@@ -192,13 +201,26 @@ class SuctionGripper:
             # end of its descend), not where it was when the suction came on.
             where = self._best_tool_xyz if best.body_id is not None else tuple(
                 float(v) for v in self.world.tool_pose_world()[:3, 3])
-            self.miss_log.append(SealMiss(self._on_since_s, self._now_s, best, index, where))
+            ahead = self._ahead_of_lip() if best.body_id is None else ("", float("nan"))
+            self.miss_log.append(SealMiss(self._on_since_s, self._now_s, best, index, where,
+                                          *ahead))
             self._on_since_s = None
         self.suction_on = on
         if not on:
             self._slipped_body = None
         if not on and self.held_body is not None:
             self._drop(HoldEnd.RELEASED)
+
+    def _ahead_of_lip(self) -> tuple[str, float]:
+        """The first body on the cup's axis from the lip centre, up to AXIS_PROBE_M on, and
+        its distance [m] ("" and NaN: none)."""
+        tool_pose = self.world.tool_pose_world()
+        start = tool_pose[:3, 3]
+        end = start + AXIS_PROBE_M * tool_pose[:3, 2]
+        body, _, fraction, *_ = self.client.rayTestBatch([start.tolist()], [end.tolist()])[0]
+        if body < 0:
+            return "", float("nan")
+        return self.world.body_label(body), float(fraction) * AXIS_PROBE_M
 
     def probe_seal(self) -> SealProbe:
         """Cast rays parallel to the cup axis around the lip, over the compliance range."""

@@ -96,6 +96,9 @@ class _RayWorld:
     def object_index(self, body):
         return 3 if body == 7 else None
 
+    def body_label(self, body):
+        return "object 3 (tea_box)" if body == 7 else "source bin"
+
     def rayTestBatch(self, starts, ends):  # noqa: N802 (pybullet's name)
         hits = []
         for start in starts:
@@ -159,6 +162,22 @@ def test_a_suction_period_no_lip_ray_reached_says_where_the_cup_was_as_it_went_o
     text = seal_miss_text(miss, [], cell.arm.end_effector)
     assert "no lip ray reached an object" in text
     assert "lip centre at [0.0, 0.0, 0.05] m as the suction went off" in text, text
+    assert text.endswith("no body on the cup's axis within 300 mm"), text
+
+    # The object lay lower than the cup went: what is on the cup's axis, and how far on.
+    class LowerWorld(DescendingWorld):
+        def rayTestBatch(self, starts, ends):  # noqa: N802 (pybullet's name)
+            if len(starts) == 1:  # along the axis from the lip centre: the object, 23 mm on
+                return [(7, -1, 0.023 / 0.3, (0.0, 0.0, 0.027), (0, 0, 1))]
+            return super().rayTestBatch(starts, ends)
+
+    gripper = SuctionGripper(LowerWorld(lambda x, y: np.nan), cell.arm.end_effector,
+                             np.random.default_rng(0))
+    gripper.set_suction(True)
+    gripper.update(10.0, 1 / 240)
+    gripper.set_suction(False)
+    text = seal_miss_text(gripper.miss_log[0], [], cell.arm.end_effector)
+    assert text.endswith("the first body on the cup's axis object 3 (tea_box), 23 mm on"), text
 
 
 def test_a_suction_period_that_sealed_is_no_miss(cell):
