@@ -1490,10 +1490,12 @@ class BinTransferProgram:
         short_m = float((contact[:3, 3] - stood[:3, 3]) @ contact[:3, 2])
         x, y, z = contact[:3, 3]
         seen_s = getattr(detection, "image_stamp_s", None)
-        return (f"no seal: the cup stopped {1000 * short_m:.0f} mm short of the descend's end "
-                f"at ({x:.3f}, {y:.3f}, {z:.3f}) m, tilted {tilt_from_down_deg(contact):.1f} "
-                "deg" + ("" if seen_s is None else f", the face seen in the frame of "
-                         f"{seen_s:.3f} s"))
+        short_mm = round(1000 * short_m)
+        stopped = "at" if short_mm == 0 else f"{short_mm} mm short of" if short_mm > 0 else \
+            f"{-short_mm} mm past"
+        return (f"no seal: the cup stopped {stopped} the descend's end at ({x:.3f}, {y:.3f}, "
+                f"{z:.3f}) m, tilted {tilt_from_down_deg(contact):.1f} deg"
+                + ("" if seen_s is None else f", the face seen in the frame of {seen_s:.3f} s"))
 
     def _beyond_reach_m(self, pick_pose_world) -> float:
         """How far outside the arm's reach (``reach``: its wrist centre's shell) the pick's

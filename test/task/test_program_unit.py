@@ -724,8 +724,11 @@ def test_a_pick_without_a_seal_says_where_the_cup_stopped_against_the_descends_e
     assert stopped_early.startswith("no seal: the cup stopped 33 mm short of the descend's end")
     assert "(0.450, -0.300, 0.080) m, tilted 0.0 deg" in stopped_early
     assert stopped_early.endswith("the face seen in the frame of 812.250 s")
-    at_end = task._unsealed({"contact": contact}, np.array([0.45, -0.30, 0.08]), object())
-    assert "stopped 0 mm short" in at_end and "frame" not in at_end
+    at_end = task._unsealed({"contact": contact}, np.array([0.45, -0.30, 0.0802]), object())
+    assert at_end.startswith("no seal: the cup stopped at the descend's end at (0.450,")
+    assert "frame" not in at_end
+    past = task._unsealed({"contact": contact}, np.array([0.45, -0.30, 0.075]), object())
+    assert past.startswith("no seal: the cup stopped 5 mm past the descend's end")
 
 
 def test_a_lift_that_ends_in_another_posture_is_followed_by_a_joint_move_onto_above_source():
