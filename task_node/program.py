@@ -1462,7 +1462,7 @@ class BinTransferProgram:
                     f"{name}: the cup could not hold it still there ({held['still_load_n']} N "
                     f"> {held['limit_n']} N, cup tilted {held['tilt_deg']} deg)")
                 continue
-            beyond_m = self._beyond_reach_m(pick_pose)
+            beyond_m = self._beyond_reach_m(pick_pose, pick)
             if beyond_m > REACH_DOUBT_M and len(self.stir_records) < self.settings.max_stirs:
                 # Not asked for: the planner would refuse it, a failed attempt, and the pile
                 # must change first (another object out, or a stir moves it). Once no stir is
@@ -1497,17 +1497,17 @@ class BinTransferProgram:
                 f"{z:.3f}) m, tilted {tilt_from_down_deg(contact):.1f} deg"
                 + ("" if seen_s is None else f", the face seen in the frame of {seen_s:.3f} s"))
 
-    def _beyond_reach_m(self, pick_pose_world) -> float:
+    def _beyond_reach_m(self, pick_pose_world, usual) -> float:
         """How far outside the arm's reach (``reach``: its wrist centre's shell) the pick's
         contact or approach start lies at the best of the approach tilts the task may ask for
-        (the usual relief and ``reach_tilt_reliefs_deg``) [m]; 0 or less: within it at one
-        (and always where no reach is known)."""
+        (``usual``, the pick's poses at the usual relief, and ``reach_tilt_reliefs_deg``) [m];
+        0 or less: within it at one (and always where no reach is known)."""
         if self.reach is None:
             return 0.0
-        reliefs = (None, *self.settings.reach_tilt_reliefs_deg)
+        tilts = [usual, *(self._pick_poses(pick_pose_world, relief_deg=relief)
+                          for relief in self.settings.reach_tilt_reliefs_deg)]
         return min(max(self.reach.beyond_m(poses["contact"]), self.reach.beyond_m(poses["pre"]))
-                   for poses in (self._pick_poses(pick_pose_world, relief_deg=relief)
-                                 for relief in reliefs))
+                   for poses in tilts)
 
     def _unholdable(self, seen, contact_world: np.ndarray) -> dict | None:
         """Where the cup, sealed at ``contact_world``, could not hold ``seen`` still with the

@@ -31,7 +31,7 @@ CHECK_SEED = 0
 CHECK_CONFIGURATIONS = 8
 SHAPE_TOLERANCE_M = 1e-6
 # Chain point indices (ArmKinematics.chain_points_world: base, joints 1-7, tool point).
-SHOULDER, ELBOW, WRIST, TOOL = 2, 4, 6, -1
+SHOULDER, ELBOW, WRIST = 2, 4, 6
 ELBOW_JOINT = 3  # joint 4's index among the joints
 
 
