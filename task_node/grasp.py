@@ -93,6 +93,59 @@ def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bi
     return tilted
 
 
+def shifted_from_walls(pick_pose_world: np.ndarray, seen: SeenObject, bin_pose,
+                       within_m: float, lip_radius_m: float, margin_m: float,
+                       max_shift_m: float) -> tuple[np.ndarray, float]:
+    """The pick moved along its face, away from each wall of ``bin_pose`` its point is within
+    ``within_m`` of, as far as the lip stays ``margin_m`` inside the seen face (a box face's
+    rectangle, a cylinder's end disc) and at most ``max_shift_m``: a cup or extrusion the
+    planner found against a wall clears it by as much, where the face has room (a can
+    leaning on the wall, sealed at its end's centre, had the cup 2.5 mm from the wall; its end
+    has 13 mm to spare about the lip). Returns the pose and how far it moved [m]; unmoved (0)
+    on a cylinder's curved side, where no wall is near, or where the face has no room."""
+    pose = np.asarray(pick_pose_world, dtype=float)
+    point, normal = pose[:3, 3], pose[:3, 2]
+    clearances = bin_pose.wall_clearances_m(point)
+    local = bin_pose.in_bin(point)
+    inward_local = np.zeros(3)
+    for axis in (0, 1):
+        if clearances[axis] < within_m:
+            inward_local[axis] = -np.sign(local[axis]) or 1.0
+    inward = bin_pose.matrix[:3, :3] @ inward_local
+    along_face = inward - normal * float(inward @ normal)
+    if np.linalg.norm(along_face) < 1e-6:
+        return pose.copy(), 0.0
+    along_face /= np.linalg.norm(along_face)
+    rotation = seen.pose_world[:3, :3]
+    face_axis = int(np.argmax(np.abs(rotation.T @ normal)))
+    if seen.cylinder and face_axis != 2:
+        return pose.copy(), 0.0  # on the curved side: the lip has no flat room to move over
+    in_object = rotation.T @ (point - seen.pose_world[:3, 3])
+    direction = rotation.T @ along_face
+    plane = [axis for axis in range(3) if axis != face_axis]
+    if seen.cylinder:
+        # Largest s with |p + s d| <= room over the end disc (p, d in its plane).
+        room = seen.size_m[0] / 2 - lip_radius_m - margin_m
+        p, d = in_object[plane], direction[plane]
+        a, b, c = float(d @ d), float(p @ d), float(p @ p) - room ** 2
+        if room <= 0.0 or a < 1e-12 or c > 0.0:
+            return pose.copy(), 0.0
+        shift_m = (-b + np.sqrt(b * b - a * c)) / a
+    else:
+        shift_m = max_shift_m
+        for axis in plane:
+            room = seen.size_m[axis] / 2 - lip_radius_m - margin_m
+            if room <= 0.0 or abs(in_object[axis]) > room:
+                return pose.copy(), 0.0
+            if abs(direction[axis]) > 1e-9:
+                edge = room * np.sign(direction[axis])
+                shift_m = min(shift_m, (edge - in_object[axis]) / direction[axis])
+    shift_m = float(np.clip(shift_m, 0.0, max_shift_m))
+    moved = pose.copy()
+    moved[:3, 3] = point + along_face * shift_m
+    return moved, shift_m
+
+
 def along_tool_z(pose_world: np.ndarray, distance_m: float) -> np.ndarray:
     """The pose moved ``distance_m`` along its own z (negative: back out of the face)."""
     moved = pose_world.copy()

@@ -50,6 +50,7 @@ from task_node.grasp import (
     keep_yaw,
     largest_footprint_m,
     object_at,
+    shifted_from_walls,
     still_load_n,
     tilted_from_walls,
     top_z_m,
@@ -100,6 +101,8 @@ JOINT_JUMP = "joint jump"  # ... or where its IK jumped (a singularity or a join
 # collisions (cup and extrusion); of a soak's 22 lines refused for out of reach or a jump,
 # replayed by IK alone, 17.
 RELIEF_HELPS = (OUT_OF_REACH, JOINT_JUMP, EXTRUSION_MARK, CUP_MARK)
+SOURCE_WALL_MARK = "- source_bin"  # ... cup or extrusion against the source bin (a collision)
+WALL_SHIFT_MIN_M = 0.002  # a pick moved less than this along its face is not asked for again
 # A placed object's bottom this far above the pile under it: the lowering runs at full speed,
 # and a pile higher than seen by more than this is hit at up to 1 m/s, which sent lying cans
 # out of the bin (4 cm: a drop that keeps them in).
@@ -188,6 +191,16 @@ class TaskSettings:
     wall_tilt_within_m: float = 0.023
     wall_tilt_deg: float = 12.0
     wall_tilt_level_deg: float = 3.0
+    # A descend refused for the cup or its extrusion against the source bin's wall is asked
+    # for again with the pick moved along its face away from each wall within
+    # wall_shift_within_m, as far as the lip stays wall_shift_margin_m inside the seen face,
+    # at most wall_shift_max_m (grasp.shifted_from_walls); then the reliefs on that pick. In
+    # the 600-pick soak at 58f14db, 5 of the 9 refused descends were the cup or the
+    # extrusion within the planner's 3 mm padding of the source wall, with the reliefs tried
+    # (a can leaning on the wall, cubes against it) [m].
+    wall_shift_within_m: float = 0.08
+    wall_shift_margin_m: float = 0.005
+    wall_shift_max_m: float = 0.03
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     max_attempts_per_object: int = 3
@@ -1636,6 +1649,19 @@ class BinTransferProgram:
                 return other_posture, pick
         if not any(mark in descend.reason for mark in RELIEF_HELPS):
             return descend, pick
+        shifted = ""
+        if SOURCE_WALL_MARK in descend.reason and seen is not None:
+            moved_pose, shift_m = shifted_from_walls(
+                pick["pose"], seen, self.io.bin_pose("source"), settings.wall_shift_within_m,
+                settings.cup_radius_m, settings.wall_shift_margin_m, settings.wall_shift_max_m)
+            if shift_m >= WALL_SHIFT_MIN_M:
+                shifted = f"wall shift {1000 * shift_m:.0f} mm"
+                pick = self._pick_poses(moved_pose)
+                descend = self._wait_plan(self._request_descend(above_source, pick), record,
+                                          "descend")
+                if not descend.failed:
+                    record.descend_retry = shifted
+                    return descend, pick
         before = self._pick_poses(pick["pose"])  # as first asked for: no turn, the usual relief
         for relief_deg in settings.reach_tilt_reliefs_deg:
             if relief_deg <= settings.approach_tilt_relief_deg:
@@ -1647,7 +1673,8 @@ class BinTransferProgram:
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")
             if not descend.failed:
-                record.descend_retry = f"reach relief {relief_deg:g} deg"
+                record.descend_retry = ", ".join(
+                    filter(None, (shifted, f"reach relief {relief_deg:g} deg")))
                 break
         return descend, pick
 

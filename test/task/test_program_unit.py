@@ -353,6 +353,78 @@ def test_a_pick_by_a_wall_is_approached_leaning_away_from_it():
                                outside)
 
 
+def test_a_pick_by_a_wall_moves_along_its_face_away_from_it_as_far_as_the_lip_stays_on():
+    """grasp.shifted_from_walls: a level box face by a wall, moved into the bin until the lip
+    is the margin inside the face's far edge (or the cap); in a corner, away from both walls;
+    a can's end disc tilted toward the wall, along the disc to its rim less lip and margin;
+    unmoved on a cylinder's side, away from the walls, or on a face no wider than the lip."""
+    from cell_core.description import BinPose
+    from task_node.grasp import SeenObject, shifted_from_walls
+
+    bin_pose = BinPose((0.5, -0.4), np.radians(50.0), (0.44, 0.32, 0.16))
+    to_world = bin_pose.matrix
+
+    def in_bin(x_local, y_local, z=0.07):
+        return (to_world @ [x_local, y_local, z, 1.0])[:3]
+
+    def down_at(point, rotation=None):
+        pose = np.eye(4)
+        pose[:3, :3] = (np.eye(3) if rotation is None else rotation) @ np.diag([1.0, -1.0, -1.0])
+        pose[:3, 3] = point
+        return pose
+
+    def box(centre, size, rotation=None, cylinder=False):
+        pose = np.eye(4)
+        pose[:3, :3] = to_world[:3, :3] @ (np.eye(3) if rotation is None else rotation)
+        pose[:3, 3] = centre
+        return SeenObject("box", pose, np.asarray(size, dtype=float), cylinder)
+
+    def shift(pick, seen, max_m=0.03):
+        return shifted_from_walls(pick, seen, bin_pose, 0.08, 0.015, 0.005, max_m)
+
+    # A 5 cm cube against the +x wall, picked at its top's centre, 25 mm from the wall:
+    # 25 - 15 - 5 = 5 mm of room toward -x.
+    cube = box(in_bin(0.195, 0.0, 0.025), [0.05, 0.05, 0.05])
+    pick = down_at(in_bin(0.195, 0.0, 0.05))
+    moved, shift_m = shift(pick, cube)
+    assert shift_m == pytest.approx(0.005)
+    np.testing.assert_allclose(to_world[:3, :3].T @ (moved[:3, 3] - pick[:3, 3]),
+                               [-0.005, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(moved[:3, :3], pick[:3, :3])
+    # A shoe box's top across the wall, 75 mm from it: the cap, not the face's 55 mm of room.
+    shoe = box(in_bin(0.145, 0.0, 0.05), [0.15, 0.25, 0.10])
+    assert shift(down_at(in_bin(0.145, 0.0, 0.10)), shoe)[1] == pytest.approx(0.03)
+    assert shift(down_at(in_bin(0.145, 0.0, 0.10)), shoe, max_m=0.5)[1] == \
+        pytest.approx(0.055)
+    # In the (+x, -y) corner: inward along both, as far as the tighter side allows.
+    corner = box(in_bin(0.15, -0.09, 0.05), [0.15, 0.25, 0.10])
+    moved, shift_m = shift(down_at(in_bin(0.15, -0.09, 0.10)), corner)
+    step = to_world[:3, :3].T @ (moved[:3, 3] - in_bin(0.15, -0.09, 0.10))
+    assert step[0] < 0.0 and step[1] > 0.0 and step[0] == pytest.approx(-step[1])
+    assert shift_m == pytest.approx(0.03)
+    # A can leaning 30 deg toward the +x wall, its end disc's centre 30 mm from it: the pick
+    # slides along the tilted disc (not horizontally) until the lip is 5 mm inside its rim.
+    lean = Rotation.from_euler("y", 30.0, degrees=True).as_matrix()
+    end_centre = in_bin(0.19, 0.0, 0.12)
+    can = box(end_centre - to_world[:3, :3] @ lean @ [0, 0, 0.06], [0.066, 0.066, 0.12],
+              lean, cylinder=True)
+    pick = down_at(end_centre, to_world[:3, :3] @ lean)
+    moved, shift_m = shift(pick, can)
+    assert shift_m == pytest.approx(0.033 - 0.015 - 0.005)
+    step = moved[:3, 3] - pick[:3, 3]
+    assert abs(step @ pick[:3, 2]) < 1e-12  # on the disc's plane
+    assert (to_world[:3, :3].T @ step)[0] < -0.01  # away from the wall
+    # Unmoved: the can's curved side, a pick away from every wall, a face without room.
+    lying = box(in_bin(0.19, 0.0, 0.033), [0.066, 0.066, 0.12],
+                Rotation.from_euler("x", 90.0, degrees=True).as_matrix(), cylinder=True)
+    assert shift(down_at(in_bin(0.19, 0.0, 0.066)), lying)[1] == 0.0
+    middle = box(in_bin(0.0, 0.0, 0.025), [0.05, 0.05, 0.05])
+    assert shift(down_at(in_bin(0.0, 0.0, 0.05)), middle)[1] == 0.0
+    narrow = box(in_bin(0.19, 0.0, 0.03), [0.09, 0.035, 0.06])  # a soap bar on its side
+    moved, shift_m = shift(down_at(in_bin(0.19, 0.0, 0.06)), narrow)
+    assert shift_m == 0.0 and np.allclose(moved[:3, 3], in_bin(0.19, 0.0, 0.06))
+
+
 def test_height_grid_round_trips_and_refuses_garbage():
     from cell_core.height_grid import HeightGrid, HeightGridError
 
@@ -1126,6 +1198,82 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     assert again is level_pick and record.descend_retry == ""
     io, record, descend, again = retried(tool_collision, [], level_pick)
     assert descend.failed and io.asked == [] and record.descend_retry == ""  # nothing to try
+
+
+def test_a_descend_with_the_cup_against_the_source_wall_is_asked_for_again_moved_from_it():
+    """The cup (or the extrusion) against the source bin's wall: the pick moved along its face
+    away from the wall first (grasp.shifted_from_walls), then the reliefs on the moved pick;
+    against anything else, or with no object known, the reliefs alone."""
+    from cell_core.description import BinPose
+    from task_node.grasp import SeenObject
+
+    bin_pose = BinPose((0.5, -0.4), 0.0, (0.44, 0.32, 0.16))
+
+    class WallIo(FakeIo):
+        def __init__(self, answers):
+            super().__init__({})
+            self.answers, self.asked = list(answers), []
+
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+        def tool_pose(self, q):
+            return np.diag([1.0, -1.0, -1.0, 1.0])
+
+        def bin_pose(self, name):
+            assert name == "source"
+            return bin_pose
+
+        def plan_cartesian(self, start, poses, options):
+            self.asked.append([np.asarray(p) for p in poses])
+            return f"descend{len(self.asked)}"
+
+        def wait_plan(self, key, timeout_s):
+            plan = FakePlan(key, failed=bool(self.answers[0]))
+            plan.reason = self.answers.pop(0)
+            return plan
+
+    settings = TaskSettings(approach_tilt_relief_deg=7.0, reach_tilt_reliefs_deg=(12.0,))
+    # A tea box tilted 20 deg about y, its top's centre 30 mm from the +x wall (x = 0.72).
+    tilt = Rotation.from_euler("y", 20.0, degrees=True).as_matrix()
+    top = np.array([0.69, -0.4, 0.08])
+    box_pose = np.eye(4)
+    box_pose[:3, :3], box_pose[:3, 3] = tilt, top - tilt @ [0.0, 0.0, 0.03]
+    seen = SeenObject("tea_box", box_pose, np.array([0.08, 0.14, 0.06]), False)
+    face = np.eye(4)
+    face[:3, :3], face[:3, 3] = tilt @ np.diag([1.0, -1.0, -1.0]), top
+    cup = ("Cartesian path achieved 93.2 % of the line: waypoint 1: collision "
+           "iiwa_suction_cup - source_bin (2.5 mm)")
+    failed = FakePlan("descend0", failed=True)
+    failed.reason = cup
+
+    def retried(answers, known=seen, reason=cup):
+        io = WallIo(answers)
+        task = BinTransferProgram(io, settings)
+        record = PickRecord(0)
+        failed.reason = reason
+        descend, pick = task._descend_again(failed, task._pick_poses(face), np.zeros(7),
+                                            record, known)
+        return io, task, record, descend, pick
+
+    # Along the tilted top, 40 - 15 - 5 = 20 mm toward -x: 18.8 mm of x, 6.8 mm down.
+    io, task, record, descend, pick = retried([""])
+    assert not descend.failed and len(io.asked) == 1
+    assert record.descend_retry == "wall shift 20 mm"
+    np.testing.assert_allclose(pick["pose"][:3, 3] - top,
+                               0.02 * (tilt @ [-1.0, 0.0, 0.0]), atol=1e-9)
+    np.testing.assert_allclose(io.asked[0][-1], task._pick_poses(pick["pose"])["contact"])
+    # Moved and still against it: the relief on the moved pick.
+    io, task, record, descend, pick = retried([cup, ""])
+    assert not descend.failed and len(io.asked) == 2
+    assert record.descend_retry == "wall shift 20 mm, reach relief 12 deg"
+    np.testing.assert_allclose(pick["pose"][:3, 3] - top,
+                               0.02 * (tilt @ [-1.0, 0.0, 0.0]), atol=1e-9)
+    # No object known, or the cup against another object: no shift, the relief at once.
+    for known, reason in ((None, cup), (seen, cup.replace("source_bin", "object_3"))):
+        io, task, record, descend, pick = retried([""], known, reason)
+        assert record.descend_retry == "reach relief 12 deg"
+        np.testing.assert_allclose(pick["pose"], face)
 
 
 def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm_descends():
