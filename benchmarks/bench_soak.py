@@ -183,6 +183,8 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         # picks the task put off as out of the arm's reach (task_node/reach.py), per look: an
         # object seen in three looks counts three times (not attempts)
         "picks_put_off_out_of_reach": sum(r.get("out_of_reach_put_off", 0) for r in runs),
+        # picks left out as the same that found no seal on the object (per look, not attempts)
+        "picks_left_out_same_unsealed": sum(r.get("same_unsealed_left", 0) for r in runs),
         "success_rate_of_descends": (attempts - failed) / descended if descended > 0 else None,
         "objects_total": sum(r["objects_total"] for r in runs),
         "objects_transferred": sum(r["objects_transferred"] for r in runs),

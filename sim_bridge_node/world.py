@@ -17,6 +17,10 @@ from sim_bridge_node.ground_truth import LOST, classify_object
 from sim_bridge_node.scene import SceneSpec
 
 GRAVITY_M_S2 = 9.81
+SETTLE_STEP_S = 0.1  # the settling's check period [s]
+SETTLED_SPEED_M_S = 0.005  # an object slower than this ...
+SETTLED_TURN_RAD_S = 0.02  # ... and turning slower than this is still ...
+SETTLED_FOR_S = 1.0  # ... and the pile settled once all are, this long in a row [s]
 
 
 class SimWorld:
@@ -24,7 +28,7 @@ class SimWorld:
     without collision or dynamics, for the render worker that only poses bodies and draws."""
 
     def __init__(self, client, cell: CellDescription, scene: SceneSpec,
-                 visual_only: bool = False, settle_s: float = 3.0, time_step_s: float = 1 / 240):
+                 visual_only: bool = False, settle_s: float = 6.0, time_step_s: float = 1 / 240):
         self.client = client
         self.cell = cell
         self.scene = scene
@@ -79,18 +83,28 @@ class SimWorld:
                 self.client.resetBasePositionAndOrientation(body, position, orientation)
                 self.client.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
                 self._step_for(0.4)
-            self.settle(2.0)
+            self.settle(4.0)
 
     def _step_for(self, duration_s: float) -> None:
         for _ in range(int(round(duration_s / self.time_step_s))):
             self.client.stepSimulation()
 
-    def settle(self, max_duration_s: float, speed_threshold_m_s: float = 0.005) -> None:
-        """Step until every object is nearly still, at most ``max_duration_s``."""
-        for _ in range(int(max_duration_s / 0.1)):
-            self._step_for(0.1)
-            speeds = [np.linalg.norm(self.client.getBaseVelocity(b)[0]) for b in self.object_ids]
-            if not speeds or max(speeds) < speed_threshold_m_s:
+    def settle(self, max_duration_s: float, speed_threshold_m_s: float = SETTLED_SPEED_M_S,
+               turn_threshold_rad_s: float = SETTLED_TURN_RAD_S,
+               still_for_s: float = SETTLED_FOR_S) -> None:
+        """Step until every object has been nearly still (moving and turning slower than the
+        thresholds) for ``still_for_s`` in a row, at most ``max_duration_s``. A single still
+        sample ended it before: a tea box balanced on a cube at the top of the pile passed
+        it, tipped off 0.5 s later and fell 94 mm while the first look of the scene was
+        taken (seed 1016 in every soak, its first pick finding nothing under the cup)."""
+        still_s = 0.0
+        for _ in range(int(round(max_duration_s / SETTLE_STEP_S))):
+            self._step_for(SETTLE_STEP_S)
+            velocities = [self.client.getBaseVelocity(b) for b in self.object_ids]
+            still = all(np.linalg.norm(v) < speed_threshold_m_s and
+                        np.linalg.norm(w) < turn_threshold_rad_s for v, w in velocities)
+            still_s = still_s + SETTLE_STEP_S if still else 0.0
+            if still_s >= still_for_s - 1e-9:
                 return
 
     # --- arm -------------------------------------------------------------------------------

@@ -1044,6 +1044,7 @@ class TaskNode(Node):
             "stirs": [vars(r) for r in program.stir_records],
             "unholdable_picks": list(program.unholdable_picks),
             "out_of_reach_put_off": program.out_of_reach_put_off,
+            "same_unsealed_left": program.same_unsealed_left,
             "end_s": self.now_s(),
             "estop_presses": self._estop_presses - self._run_counts[0],
             "estop_interruptions": self.estop_interruptions - self._run_counts[1],

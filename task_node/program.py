@@ -310,6 +310,7 @@ class BinTransferProgram:
         # picks left out because the cup could not carry the object held so (max_still_load_share)
         self.unholdable_picks: list[dict] = []
         self.out_of_reach_put_off = 0  # picks not asked for: out of reach (_beyond_reach_m)
+        self.same_unsealed_left = 0  # picks left out: the same as one that found no seal
         self.stuck_last_look: list = []  # objects the last look left out (the stir's targets)
         # the picks of the last look the task itself left out, and why (for the stop reason)
         self.left_out_last_look: list[str] = []
@@ -774,7 +775,8 @@ class BinTransferProgram:
                 record.result = "no_seal"
                 record.add_note(self._unsealed(pick, at_contact, detection))
                 self.failed_attempts += 1
-                attempts_by_object.add(pick["pose"], _name(record))
+                attempts_by_object.add(pick["pose"], _name(record),
+                                       unsealed_world=pick["contact"])
                 self._close(record)
                 detection_key = self._sense(io.now_s())
                 continue
@@ -1469,6 +1471,15 @@ class BinTransferProgram:
                     self.stuck_last_look.append(seen)
                 continue
             pick = self._pick_poses(pick_pose)
+            if attempts_by_object.repeats_unsealed(pick_pose, pick["contact"], name):
+                # Where the cup found no seal, unchanged: it would find none again. Left for
+                # the pile to move it (another pick, or a stir aimed at it).
+                self.same_unsealed_left += 1
+                self.left_out_last_look.append(
+                    f"{name or 'unknown'}: the same pick found no seal last time")
+                if seen is not None:
+                    self.stuck_last_look.append(seen)
+                continue
             held = self._unholdable(seen, pick["contact"])
             if held is not None:
                 self.left_out_last_look.append(

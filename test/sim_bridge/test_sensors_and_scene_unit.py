@@ -56,6 +56,28 @@ def test_scene_is_a_function_of_the_seed(cell):
                       <= np.array(cell.bins[name].randomize_center_xy_m) + 1e-12)
 
 
+def test_a_scene_is_built_at_rest(cell):
+    """The world settles its pile until every object has been still for a while, not at the
+    first still moment: seed 1016 (bins nominal, as the benches build it) has a tea box
+    balanced on a cube at the top of the pile, which tipped off 0.5 s after a single still
+    sample and fell 94 mm while the first look of the scene was taken."""
+    import pybullet
+    from pybullet_utils.bullet_client import BulletClient
+
+    from sim_bridge_node.world import SimWorld
+
+    client = BulletClient(pybullet.DIRECT)
+    try:
+        world = SimWorld(client, cell, sample_scene(cell, 1016, 12, randomize_bins=False))
+        before = np.array([p for p, _ in world.object_poses_world()])
+        for _ in range(int(1.5 / world.time_step_s)):  # the look and the first descend
+            world.step()
+        after = np.array([p for p, _ in world.object_poses_world()])
+        assert np.max(np.linalg.norm(after - before, axis=1)) < 0.005
+    finally:
+        client.disconnect()
+
+
 def _lip_hits(surface_z, radius_m=0.015 * 0.85, rays=16):
     """Where vertical rays around the lip (cup pointing down at the origin) meet a surface."""
     angles = np.linspace(0.0, 2 * np.pi, rays, endpoint=False)

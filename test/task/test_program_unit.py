@@ -976,6 +976,45 @@ def test_a_pick_the_cup_could_not_hold_the_object_by_is_left_out_and_recorded():
     assert len(task.unholdable_picks) == 1
 
 
+def test_the_pick_that_found_no_seal_is_left_out_while_unchanged_and_stirred_at():
+    """A soap bar by a wall the cup found no seal on: offered again at the same spot (within
+    perception's millimetres), it is left out, another object is picked, and with no other
+    the look finds nothing pickable, the soap bar the stir's target; seen moved, it is tried."""
+    from task_node.grasp import SeenObject
+
+    class ChooseIo(HoldingIo):
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+    def on_top(x, size, name):
+        face = np.eye(4)
+        face[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        face[:3, 3] = (x, 0.0, size[2])
+        pose = np.eye(4)
+        pose[:3, 3] = (x, 0.0, size[2] / 2)
+        return face, SeenObject(name, pose, np.array(size), False)
+
+    soap_face, soap = on_top(0.50, (0.09, 0.035, 0.06), "soap_bar")
+    cube_face, cube = on_top(0.60, (0.05, 0.05, 0.05), "cube")
+    task = BinTransferProgram(ChooseIo(), TaskSettings())
+    counts = AttemptCounts()
+    counts.add(soap_face, "soap_bar", unsealed_world=task._pick_poses(soap_face)["contact"])
+    counts.pile_changed()  # another object came out since: no longer put off for that
+    again = soap_face.copy()
+    again[1, 3] += 0.002
+    detection = type("D", (), {"picks": [again, cube_face], "objects": [soap, cube]})()
+    assert task._choose(detection, counts)[1].name == "cube"
+    assert task.same_unsealed_left == 1 and task.stuck_last_look == [soap]
+    [why] = task.left_out_last_look
+    assert why == "soap_bar: the same pick found no seal last time"
+    detection.picks, detection.objects = [again], [soap]
+    assert task._choose(detection, counts) is None and task.stuck_last_look == [soap]
+    moved = soap_face.copy()
+    moved[0, 3] += 0.01
+    detection.picks = [moved]
+    assert task._choose(detection, counts)[1].name == "soap_bar"
+
+
 def test_a_pick_out_of_the_arms_reach_at_every_tilt_is_put_off_until_no_stir_is_left():
     """The wrist's reach (task_node/reach.py) says a pick cannot be reached at any approach
     tilt the task may ask for: it is not asked for (the planner would refuse it, a failed
