@@ -93,6 +93,9 @@ def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bi
     return tilted
 
 
+MIN_AWAY_SHARE = 0.3  # a lying cylinder's axis leads away from a wall at least this much [1]
+
+
 def shifted_from_walls(pick_pose_world: np.ndarray, seen: SeenObject, bin_pose,
                        within_m: float, lip_radius_m: float, margin_m: float,
                        max_shift_m: float) -> tuple[np.ndarray, float]:
@@ -101,8 +104,9 @@ def shifted_from_walls(pick_pose_world: np.ndarray, seen: SeenObject, bin_pose,
     rectangle, a cylinder's end disc) and at most ``max_shift_m``: a cup or extrusion the
     planner found against a wall clears it by as much, where the face has room (a can
     leaning on the wall, sealed at its end's centre, had the cup 2.5 mm from the wall; its end
-    has 13 mm to spare about the lip). Returns the pose and how far it moved [m]; unmoved (0)
-    on a cylinder's curved side, where no wall is near, or where the face has no room."""
+    has 13 mm to spare about the lip). On a cylinder's curved side the pick moves along its
+    top line only (the axis), where that leads away from the wall. Returns the pose and how
+    far it moved [m]; unmoved (0) where no wall is near or the face has no room that way."""
     pose = np.asarray(pick_pose_world, dtype=float)
     point, normal = pose[:3, 3], pose[:3, 2]
     clearances = bin_pose.wall_clearances_m(point)
@@ -118,9 +122,19 @@ def shifted_from_walls(pick_pose_world: np.ndarray, seen: SeenObject, bin_pose,
     along_face /= np.linalg.norm(along_face)
     rotation = seen.pose_world[:3, :3]
     face_axis = int(np.argmax(np.abs(rotation.T @ normal)))
-    if seen.cylinder and face_axis != 2:
-        return pose.copy(), 0.0  # on the curved side: the lip has no flat room to move over
     in_object = rotation.T @ (point - seen.pose_world[:3, 3])
+    if seen.cylinder and face_axis != 2:
+        # On the curved side, along its top line (the cylinder's axis) only, where that
+        # leads away from the wall at all.
+        axis_world = rotation[:, 2]
+        toward = float(along_face @ axis_world)
+        if abs(toward) < MIN_AWAY_SHARE:
+            return pose.copy(), 0.0
+        room = seen.size_m[2] / 2 - lip_radius_m - margin_m - in_object[2] * np.sign(toward)
+        shift_m = float(np.clip(room, 0.0, max_shift_m))
+        moved = pose.copy()
+        moved[:3, 3] = point + axis_world * np.sign(toward) * shift_m
+        return moved, shift_m
     direction = rotation.T @ along_face
     plane = [axis for axis in range(3) if axis != face_axis]
     if seen.cylinder:

@@ -356,8 +356,9 @@ def test_a_pick_by_a_wall_is_approached_leaning_away_from_it():
 def test_a_pick_by_a_wall_moves_along_its_face_away_from_it_as_far_as_the_lip_stays_on():
     """grasp.shifted_from_walls: a level box face by a wall, moved into the bin until the lip
     is the margin inside the face's far edge (or the cap); in a corner, away from both walls;
-    a can's end disc tilted toward the wall, along the disc to its rim less lip and margin;
-    unmoved on a cylinder's side, away from the walls, or on a face no wider than the lip."""
+    a can's end disc tilted toward the wall, along the disc to its rim less lip and margin; a
+    lying can along its top line; unmoved on a can lying along the wall, away from the walls,
+    or on a face no wider than the lip."""
     from cell_core.description import BinPose
     from task_node.grasp import SeenObject, shifted_from_walls
 
@@ -414,10 +415,20 @@ def test_a_pick_by_a_wall_moves_along_its_face_away_from_it_as_far_as_the_lip_st
     step = moved[:3, 3] - pick[:3, 3]
     assert abs(step @ pick[:3, 2]) < 1e-12  # on the disc's plane
     assert (to_world[:3, :3].T @ step)[0] < -0.01  # away from the wall
-    # Unmoved: the can's curved side, a pick away from every wall, a face without room.
+    # A can lying with its axis toward the wall, picked on its top line: along the line, to
+    # the lip 5 mm from the can's end (60 - 15 - 5 = 40 mm; the cap); lying along the wall:
+    # no way off it on the line, unmoved.
+    toward = box(in_bin(0.14, 0.0, 0.033), [0.066, 0.066, 0.12],
+                 Rotation.from_euler("y", 90.0, degrees=True).as_matrix(), cylinder=True)
+    pick = down_at(in_bin(0.14, 0.0, 0.066))
+    moved, shift_m = shift(pick, toward, max_m=0.5)
+    assert shift_m == pytest.approx(0.04)
+    np.testing.assert_allclose(to_world[:3, :3].T @ (moved[:3, 3] - pick[:3, 3]),
+                               [-0.04, 0.0, 0.0], atol=1e-12)
     lying = box(in_bin(0.19, 0.0, 0.033), [0.066, 0.066, 0.12],
                 Rotation.from_euler("x", 90.0, degrees=True).as_matrix(), cylinder=True)
     assert shift(down_at(in_bin(0.19, 0.0, 0.066)), lying)[1] == 0.0
+    # Unmoved: a pick away from every wall, a face without room.
     middle = box(in_bin(0.0, 0.0, 0.025), [0.05, 0.05, 0.05])
     assert shift(down_at(in_bin(0.0, 0.0, 0.05)), middle)[1] == 0.0
     narrow = box(in_bin(0.19, 0.0, 0.03), [0.09, 0.035, 0.06])  # a soap bar on its side
