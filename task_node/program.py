@@ -1665,9 +1665,12 @@ class BinTransferProgram:
             moved_pose, shift_m = shifted_from_walls(
                 pick["pose"], seen, self.io.bin_pose("source"), settings.wall_shift_within_m,
                 settings.cup_radius_m, settings.wall_shift_margin_m, settings.wall_shift_max_m)
-            if shift_m >= WALL_SHIFT_MIN_M:
-                shifted = f"wall shift {1000 * shift_m:.0f} mm"
-                pick = self._pick_poses(moved_pose)
+            moved = self._pick_poses(moved_pose)
+            load_n = self._still_load_n(seen, moved["contact"])
+            holdable = load_n is None or \
+                load_n <= settings.max_still_load_share * settings.cup_holding_force_n
+            if shift_m >= WALL_SHIFT_MIN_M and holdable:  # off centre, the peel grows
+                shifted, pick = f"wall shift {1000 * shift_m:.0f} mm", moved
                 descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                           "descend")
                 if not descend.failed:

@@ -1324,6 +1324,22 @@ def test_a_descend_with_the_cup_against_the_source_wall_is_asked_for_again_moved
         io, task, record, descend, pick = retried([""], known, reason)
         assert record.descend_retry == "reach relief 12 deg"
         np.testing.assert_allclose(pick["pose"], face)
+    # An object the cup could not hold still that far off its centre: not moved.
+    def loads(mass_kg):
+        heavy = TaskSettings(approach_tilt_relief_deg=7.0, reach_tilt_reliefs_deg=(12.0,),
+                             object_masses_kg=(("tea_box", mass_kg),))
+        task = BinTransferProgram(WallIo([]), heavy)
+        moved = face.copy()
+        moved[:3, 3] += 0.02 * (tilt @ [-1.0, 0.0, 0.0])
+        return heavy, [task._still_load_n(seen, task._pick_poses(pose)["contact"]) /
+                       (heavy.max_still_load_share * heavy.cup_holding_force_n)
+                       for pose in (face, moved)]
+
+    _, (centred, off_centre) = loads(1.0)
+    settings, (centred, off_centre) = loads(2.0 / (centred + off_centre))
+    assert centred < 1.0 < off_centre  # held still at the centre, not 20 mm off it
+    io, task, record, descend, pick = retried([""])
+    assert record.descend_retry == "reach relief 12 deg"
 
 
 def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm_descends():
