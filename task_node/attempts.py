@@ -26,10 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 SAME_OBJECT_M = 0.04  # picks this close (3D) on objects of one name count as one object [m]
-# A pick whose cup would stand this close to where it last found no seal on the object, its
-# axis this close to that one's, is the same pick: nothing it touches is different, and it
-# found no seal again each time it was tried (a soap bar by a wall, 75-81 % of the lip on it,
-# three times in seed 1048 of the 600-pick soak at 58f14db) [m, deg].
+# A pick this close to the one that last found no seal on the object, its approach axis this
+# close to that one's, is the same pick: the task asks for it as it did then (with the same
+# retries), nothing it touches is different, and the cup finds no seal again (a soap bar by a
+# wall, 75-81 % of the lip on it, three times in seed 1048 of the 600-pick soak at 58f14db)
+# [m, deg].
 SAME_PICK_M = 0.004
 SAME_PICK_DEG = 2.0
 
@@ -40,7 +41,7 @@ class _Entry:
     name: str | None
     failures: int
     deferred: bool = False
-    unsealed_world: np.ndarray | None = None  # (4, 4) the cup's pose where it last found no seal
+    unsealed_world: np.ndarray | None = None  # (4, 4) the pick that last found no seal
 
 
 class AttemptCounts:
@@ -67,10 +68,10 @@ class AttemptCounts:
         return 0 if entry is None else entry.failures
 
     def add(self, pose_world: np.ndarray, name: str | None = None, failures: int = 1,
-            unsealed_world: np.ndarray | None = None) -> int:
+            unsealed: bool = False) -> int:
         """One more failure (or ``failures``) at that object; it is then known where it was
-        last picked, and, for a cup that found no seal, where the cup stood
-        (``unsealed_world``, (4, 4)). Returns its count."""
+        last picked (``pose_world``, (4, 4), its z the approach into the face), and whether
+        the cup found no seal there (``unsealed``). Returns its count."""
         entry = self._find(pose_world, name)
         xyz = np.asarray(pose_world, dtype=float)[:3, 3].copy()
         if entry is None:
@@ -78,24 +79,21 @@ class AttemptCounts:
             self._entries.append(entry)
         entry.xyz_world, entry.failures = xyz, entry.failures + failures
         entry.deferred = True
-        entry.unsealed_world = None if unsealed_world is None else \
-            np.asarray(unsealed_world, dtype=float).copy()
+        entry.unsealed_world = np.asarray(pose_world, dtype=float).copy() if unsealed else None
         if entry.name is None:
             entry.name = name
         return entry.failures
 
-    def repeats_unsealed(self, pose_world: np.ndarray, cup_world: np.ndarray,
-                         name: str | None = None, same_m: float = SAME_PICK_M,
-                         same_deg: float = SAME_PICK_DEG) -> bool:
-        """Whether the pick at ``pose_world``, its cup standing at ``cup_world`` ((4, 4)),
-        is the one that last found no seal on that object: the cup within ``same_m`` of where
-        it stood then, its axis within ``same_deg`` of that one's."""
+    def repeats_unsealed(self, pose_world: np.ndarray, name: str | None = None,
+                         same_m: float = SAME_PICK_M, same_deg: float = SAME_PICK_DEG) -> bool:
+        """Whether the pick at ``pose_world`` ((4, 4)) is the one that last found no seal on
+        that object: within ``same_m`` of it, its approach axis within ``same_deg``."""
         entry = self._find(pose_world, name)
         if entry is None or entry.unsealed_world is None:
             return False
-        cup = np.asarray(cup_world, dtype=float)
-        apart_m = float(np.linalg.norm(cup[:3, 3] - entry.unsealed_world[:3, 3]))
-        cos_apart = float(np.clip(cup[:3, 2] @ entry.unsealed_world[:3, 2], -1.0, 1.0))
+        pose = np.asarray(pose_world, dtype=float)
+        apart_m = float(np.linalg.norm(pose[:3, 3] - entry.unsealed_world[:3, 3]))
+        cos_apart = float(np.clip(pose[:3, 2] @ entry.unsealed_world[:3, 2], -1.0, 1.0))
         return apart_m <= same_m and np.degrees(np.arccos(cos_apart)) <= same_deg
 
     def deferred(self, pose_world: np.ndarray, name: str | None = None) -> bool:

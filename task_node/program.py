@@ -645,11 +645,11 @@ class BinTransferProgram:
                     # No straight approach from above the bin, every retry tried: asking
                     # again after another look gives the same answer until the pile changes
                     # (a stir clears the count). The next pick of the same look, at once.
-                    attempts_by_object.add(pick["pose"], _name(record),
+                    attempts_by_object.add(pick["seen"], _name(record),
                                            settings.max_attempts_per_object)
                     still_valid = detection
                     continue
-                attempts_by_object.add(pick["pose"], _name(record))
+                attempts_by_object.add(pick["seen"], _name(record))
                 detection_key = self._sense(io.now_s())
                 continue
             box = held_box_in_tool(seen, pick["contact"]) if seen else (
@@ -725,7 +725,7 @@ class BinTransferProgram:
                 record.result = "not_run"
                 record.note = f"descend: {error}"
                 self.failed_attempts += 1
-                attempts_by_object.add(pick["pose"], _name(record))
+                attempts_by_object.add(pick["seen"], _name(record))
                 self._close(record)
                 detection_key = self._sense(io.now_s())
                 continue
@@ -775,8 +775,7 @@ class BinTransferProgram:
                 record.result = "no_seal"
                 record.add_note(self._unsealed(pick, at_contact, detection))
                 self.failed_attempts += 1
-                attempts_by_object.add(pick["pose"], _name(record),
-                                       unsealed_world=pick["contact"])
+                attempts_by_object.add(pick["seen"], _name(record), unsealed=True)
                 self._close(record)
                 detection_key = self._sense(io.now_s())
                 continue
@@ -1031,7 +1030,7 @@ class BinTransferProgram:
         record.result = "dropped"
         record.add_note("vacuum lost during the lift: fell back into the source bin")
         self.failed_attempts += 1
-        attempts_by_object.add(pick["pose"], _name(record))
+        attempts_by_object.add(pick["seen"], _name(record))
         self.io.set_suction(False)
         self._onto(above_source, lifted, "start=planned", "lift", record)
         self._close(record)
@@ -1471,8 +1470,9 @@ class BinTransferProgram:
                     self.stuck_last_look.append(seen)
                 continue
             pick = self._pick_poses(pick_pose)
-            if attempts_by_object.repeats_unsealed(pick_pose, pick["contact"], name):
-                # Where the cup found no seal, unchanged: it would find none again. Left for
+            if attempts_by_object.repeats_unsealed(pick_pose, name):
+                # The pick that found no seal, unchanged: the retries it took (a relief, a
+                # move off a wall) are taken again, and the cup finds none again. Left for
                 # the pile to move it (another pick, or a stir aimed at it).
                 self.same_unsealed_left += 1
                 self.left_out_last_look.append(
@@ -1572,7 +1572,9 @@ class BinTransferProgram:
         # that is less steep than a wall.
         up = pressed.copy()
         up[2, 3] += self.settings.approach_m
-        return {"pose": pick_pose_world, "contact": pressed,
+        # "seen": the pick as perception offered it, which the attempt counts know it by (a
+        # retry moved off a wall asks for another "pose", the same pick to them)
+        return {"pose": pick_pose_world, "seen": pick_pose_world, "contact": pressed,
                 "pre": along_tool_z(contact, -self.settings.approach_m), "up": up}
 
     def _while_descending(self, choose, lifts: list, lift_path, pace: str,
@@ -1660,7 +1662,7 @@ class BinTransferProgram:
                 return other_posture, pick
         if not any(mark in descend.reason for mark in RELIEF_HELPS):
             return descend, pick
-        shifted = ""
+        shifted, pick_seen = "", pick["seen"]
         if SOURCE_WALL_MARK in descend.reason and seen is not None:
             moved_pose, shift_m = shifted_from_walls(
                 pick["pose"], seen, self.io.bin_pose("source"), settings.wall_shift_within_m,
@@ -1671,6 +1673,7 @@ class BinTransferProgram:
                 load_n <= settings.max_still_load_share * settings.cup_holding_force_n
             if shift_m >= WALL_SHIFT_MIN_M and holdable:  # off centre, the peel grows
                 shifted, pick = f"wall shift {1000 * shift_m:.0f} mm", moved
+                pick["seen"] = pick_seen  # as perception offered it: what the counts know
                 descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                           "descend")
                 if not descend.failed:
@@ -1683,6 +1686,7 @@ class BinTransferProgram:
             relieved = self._pick_poses(pick["pose"], relief_deg=relief_deg)
             if np.allclose(relieved["contact"], before["contact"], atol=1e-6):
                 break  # the face is level at the relief before: no more changes it
+            relieved["seen"] = pick_seen
             pick = before = relieved
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")

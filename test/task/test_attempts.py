@@ -69,27 +69,28 @@ def test_a_push_forgets_the_failures_of_the_objects_along_it_only():
 
 
 def test_the_pick_that_found_no_seal_is_known_again_only_unchanged():
-    """The cup within 4 mm and 2 deg of where it stood without a seal on the object: the same
-    pick; moved more, turned more, another object, or a failure that was not a seal's: not."""
+    """Within 4 mm and 2 deg of the pick that found no seal on the object: the same pick;
+    moved more, turned more, another object, or a failure that was not a seal's: not."""
     from scipy.spatial.transform import Rotation
 
     counts = AttemptCounts()
-    cup = _at(0.509, -0.487, 0.066)
-    cup[:3, :3] = np.diag([1.0, -1.0, -1.0])
-    counts.add(_at(0.509, -0.487, 0.062), "soap_bar", unsealed_world=cup)
+    failed = _at(0.509, -0.487, 0.066)
+    failed[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    counts.add(failed, "soap_bar", unsealed=True)
 
-    def cup_at(dx=0.0, turn_deg=0.0):
-        moved = cup.copy()
-        moved[0, 3] += dx
-        moved[:3, :3] = Rotation.from_euler("x", turn_deg, degrees=True).as_matrix() @ \
-            cup[:3, :3]
-        return moved
+    def offered(dx=0.0, turn_deg=0.0):
+        pose = failed.copy()
+        pose[0, 3] += dx
+        pose[:3, :3] = Rotation.from_euler("x", turn_deg, degrees=True).as_matrix() @ \
+            failed[:3, :3]
+        return pose
 
-    pick = _at(0.510, -0.486, 0.062)
-    assert counts.repeats_unsealed(pick, cup_at(0.003), "soap_bar")
-    assert counts.repeats_unsealed(pick, cup_at(turn_deg=1.5), "soap_bar")
-    assert not counts.repeats_unsealed(pick, cup_at(0.006), "soap_bar")
-    assert not counts.repeats_unsealed(pick, cup_at(turn_deg=3.0), "soap_bar")
-    assert not counts.repeats_unsealed(pick, cup, "cube")
-    counts.add(pick, "soap_bar")  # then refused, say: the cup stood nowhere
-    assert not counts.repeats_unsealed(pick, cup, "soap_bar")
+    assert counts.repeats_unsealed(offered(0.003), "soap_bar")
+    assert counts.repeats_unsealed(offered(turn_deg=1.5), "soap_bar")
+    assert not counts.repeats_unsealed(offered(0.006), "soap_bar")
+    assert not counts.repeats_unsealed(offered(turn_deg=3.0), "soap_bar")
+    assert not counts.repeats_unsealed(failed, "cube")
+    assert counts.failures(offered(0.003), "soap_bar") == 1
+    counts.add(offered(0.001), "soap_bar")  # then refused, say: not a seal's failure
+    assert counts.failures(failed, "soap_bar") == 2
+    assert not counts.repeats_unsealed(failed, "soap_bar")

@@ -1009,7 +1009,7 @@ def test_the_pick_that_found_no_seal_is_left_out_while_unchanged_and_stirred_at(
     cube_face, cube = on_top(0.60, (0.05, 0.05, 0.05), "cube")
     task = BinTransferProgram(ChooseIo(), TaskSettings())
     counts = AttemptCounts()
-    counts.add(soap_face, "soap_bar", unsealed_world=task._pick_poses(soap_face)["contact"])
+    counts.add(soap_face, "soap_bar", unsealed=True)
     counts.pile_changed()  # another object came out since: no longer put off for that
     again = soap_face.copy()
     again[1, 3] += 0.002
@@ -1313,10 +1313,12 @@ def test_a_descend_with_the_cup_against_the_source_wall_is_asked_for_again_moved
     np.testing.assert_allclose(pick["pose"][:3, 3] - top,
                                0.02 * (tilt @ [-1.0, 0.0, 0.0]), atol=1e-9)
     np.testing.assert_allclose(io.asked[0][-1], task._pick_poses(pick["pose"])["contact"])
+    np.testing.assert_allclose(pick["seen"], face)  # as perception offered it, for the counts
     # Moved and still against it: the relief on the moved pick.
     io, task, record, descend, pick = retried([cup, ""])
     assert not descend.failed and len(io.asked) == 2
     assert record.descend_retry == "wall shift 20 mm, reach relief 12 deg"
+    np.testing.assert_allclose(pick["seen"], face)
     np.testing.assert_allclose(pick["pose"][:3, 3] - top,
                                0.02 * (tilt @ [-1.0, 0.0, 0.0]), atol=1e-9)
     # No object known, or the cup against another object: no shift, the relief at once.
@@ -1507,7 +1509,7 @@ def test_an_object_that_came_off_the_cup_during_the_lift_is_not_carried_to_the_t
     io = DroppedIo()
     task = program(io)
     above_source = np.full(7, 0.5)
-    pick = {"pose": np.eye(4)}
+    pick = {"pose": np.eye(4), "seen": np.eye(4)}
     attempts = AttemptCounts()
     lifted = FakePlan("lift")
     lifted.final_q = above_source + 0.05  # a raised lift ends above above_source
