@@ -10,7 +10,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perception_node.model_fit import ObjectFit
+from perception_node.model_fit import ObjectFit, face_rectangle
+
+SEEN_SHORT_OF_LIP_M = 0.002  # a narrow face seen this much narrower than the lip is let be [m]
 
 
 @dataclass(frozen=True)
@@ -70,15 +72,25 @@ def _tool_on_face(fit: ObjectFit, position_world: np.ndarray) -> np.ndarray:
     return tool
 
 
-def _on_narrow_face(fit: ObjectFit, cup_radius_m: float, spare_m: float = 0.002) -> Pick | None:
+def _on_narrow_face(fit: ObjectFit, cup_radius_m: float, spare_m: float = 0.002,
+                    seen_short_of_lip_m: float = SEEN_SHORT_OF_LIP_M) -> Pick | None:
     """A face only a little wider than the cup (a soap bar on its side) loses a pixel or two to
     edges in the image, so no pixel clears the cup plus margin. A confirmed fit knows the
-    face's real size: when the model face and the face seen are both wider than the lip with
-    ``spare_m`` to spare, the seen face's centre is the pick, its clearance half the side."""
+    face's real size: when the model face is wider than the lip with ``spare_m`` to spare,
+    and the face seen is no narrower than the lip less ``seen_short_of_lip_m`` (its edges'
+    pixels), the fitted face's centre is the pick, its clearance half the side.
+
+    Where less of its width is seen, a wall or a taller neighbour hides the rest, and where
+    the fit puts the face across its width is a guess: a soap bar by a wall, 26 mm of its 35
+    seen, was fitted 8 mm off and the lip found no seal three times (seed 1048). Over the
+    first looks of seeds 1000-1049, every narrow face whose seen width was 30 mm or more had
+    the lip's rim on it; the two seen narrower (26 and 16 mm) had it off the edge."""
     if not fit.confident:
         return None
     face_sides = [v for axis, v in enumerate(fit.model.size_m) if axis != fit.face_axis]
     narrowest_m = min(min(face_sides), fit.rectangle.short_m)
     if narrowest_m < 2 * cup_radius_m + spare_m:
+        return None
+    if face_rectangle(fit.face).short_m < 2 * cup_radius_m - seen_short_of_lip_m:
         return None
     return Pick(fit, _tool_on_face(fit, fit.rectangle.centre_world), narrowest_m / 2, 0.0)

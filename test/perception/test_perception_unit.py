@@ -189,6 +189,37 @@ def test_soap_bar_on_its_side_is_picked_on_its_narrow_face(cell, bin_pose):
     assert abs(pick.tool_pose_world[2, 3] - (z0 + 0.06)) < 0.004  # on the 60 mm high top
 
 
+def test_a_narrow_face_seen_narrower_than_the_lip_is_not_picked(cell, bin_pose):
+    """The soap bar on its side, with a strip along one long edge of its 35 mm face hidden
+    (a wall or a taller neighbour in front of it): 26 mm of its width seen, where the fit
+    puts the face across it is a guess, and no pick is offered on it; 30 mm seen, it is."""
+    import dataclasses
+
+    from perception_node.model_fit import face_rectangle
+    from perception_node.pick_point import _on_narrow_face
+
+    soap = cell.objects["soap_bar"]
+    centre = in_bin(bin_pose, 0.02, 0.0, floor_z(cell) + 0.03)
+    objects = [object_box(soap, centre, (np.pi / 2, 0.0, bin_pose.yaw_rad))]
+    rgb, depth = scene(cell, bin_pose, objects, noise_m=0.001)
+    camera = cell.cameras[CAMERA]
+    [fit] = detect_bin_contents(cell, CAMERA, rgb, depth, camera.camera_matrix).objects
+    cup_radius_m = cell.arm.end_effector.cup_radius_m
+    seen = face_rectangle(fit.face)
+    across = (fit.face.points_world - seen.centre_world) @ seen.short_axis_world
+
+    def seen_only(width_m):
+        keep = across <= width_m - seen.short_m / 2
+        face = dataclasses.replace(fit.face, points_world=fit.face.points_world[keep],
+                                   pixels=fit.face.pixels[keep])
+        return dataclasses.replace(fit, face=face)
+
+    assert _on_narrow_face(fit, cup_radius_m) is not None  # as seen, whole
+    assert face_rectangle(seen_only(0.030).face).short_m == pytest.approx(0.030, abs=0.0015)
+    assert _on_narrow_face(seen_only(0.030), cup_radius_m) is not None
+    assert _on_narrow_face(seen_only(0.026), cup_radius_m) is None
+
+
 def _lying_cylinder_and_pick(cell, bin_pose, model, centre, rpy, tea_box_xy):
     """(fit, pick) of the ``model`` cylinder at ``centre``, ``rpy``, seen with a tea box lying
     at ``tea_box_xy`` in the bin; fails where it is not fitted as a lying cylinder."""
