@@ -66,6 +66,18 @@ def world_up_in_tool(tool_pose_world: np.ndarray) -> np.ndarray:
     return np.asarray(tool_pose_world, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
 
 
+def inward_from_walls(point_world: np.ndarray, bin_pose, within_m: float) -> np.ndarray:
+    """(3,) world: the sum of the inward normals of the walls of ``bin_pose`` (a ``BinPose``)
+    that ``point_world`` lies inside of and within ``within_m`` of; zero where none is."""
+    local = bin_pose.in_bin(point_world)
+    clearances = bin_pose.wall_clearances_m(point_world)
+    inward_local = np.zeros(3)
+    for axis in (0, 1):
+        if 0.0 < clearances[axis] < within_m:
+            inward_local[axis] = -np.sign(local[axis])
+    return bin_pose.matrix[:3, :3] @ inward_local
+
+
 def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bin_pose,
                       within_m: float, tilt_deg: float, level_deg: float) -> np.ndarray:
     """The contact pose turned by ``tilt_deg`` about the lip centre so the tool leans away
@@ -77,15 +89,9 @@ def tilted_from_walls(contact_world: np.ndarray, face_pose_world: np.ndarray, bi
     ``level_deg`` of level, so tilt and face add to less than the seal's 15 deg."""
     if tilt_from_down_deg(face_pose_world) > level_deg:
         return contact_world.copy()
-    local = bin_pose.in_bin(contact_world[:3, 3])
-    clearances = bin_pose.wall_clearances_m(contact_world[:3, 3])
-    inward_local = np.zeros(3)
-    for axis in (0, 1):
-        if 0.0 < clearances[axis] < within_m:
-            inward_local[axis] = -np.sign(local[axis])
-    if not inward_local.any():
+    inward = inward_from_walls(contact_world[:3, 3], bin_pose, within_m)
+    if not inward.any():
         return contact_world.copy()
-    inward = bin_pose.matrix[:3, :3] @ inward_local
     lean_axis = np.cross([0.0, 0.0, 1.0], inward)  # turns up toward inward: the tool leans in
     turn = Rotation.from_rotvec(lean_axis / np.linalg.norm(lean_axis) * np.radians(tilt_deg))
     tilted = contact_world.copy()
@@ -109,13 +115,7 @@ def shifted_from_walls(pick_pose_world: np.ndarray, seen: SeenObject, bin_pose,
     far it moved [m]; unmoved (0) where no wall is near or the face has no room that way."""
     pose = np.asarray(pick_pose_world, dtype=float)
     point, normal = pose[:3, 3], pose[:3, 2]
-    clearances = bin_pose.wall_clearances_m(point)
-    local = bin_pose.in_bin(point)
-    inward_local = np.zeros(3)
-    for axis in (0, 1):
-        if clearances[axis] < within_m:
-            inward_local[axis] = -np.sign(local[axis]) or 1.0
-    inward = bin_pose.matrix[:3, :3] @ inward_local
+    inward = inward_from_walls(point, bin_pose, within_m)
     along_face = inward - normal * float(inward @ normal)
     if np.linalg.norm(along_face) < 1e-6:
         return pose.copy(), 0.0

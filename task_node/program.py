@@ -1538,14 +1538,22 @@ class BinTransferProgram:
         share of its holding force ``max_still_load_share``: the record of that pick, also kept
         in ``unholdable_picks``. None where it could (an uncatalogued object too)."""
         load_n = self._still_load_n(seen, contact_world)
-        limit_n = self.settings.max_still_load_share * self.settings.cup_holding_force_n
-        if load_n is None or load_n <= limit_n:
+        if self._holds_still(load_n):
             return None
+        limit_n = self._still_load_limit_n()
         held = {"t_s": self.io.now_s(), "object_name": seen.name,
                 "still_load_n": round(load_n, 1), "limit_n": round(limit_n, 1),
                 "tilt_deg": round(tilt_from_down_deg(contact_world), 1)}
         self.unholdable_picks.append(held)
         return held
+
+    def _still_load_limit_n(self) -> float:
+        """The most a held object may put on the cup at rest (``max_still_load_share``) [N]."""
+        return self.settings.max_still_load_share * self.settings.cup_holding_force_n
+
+    def _holds_still(self, load_n: float | None) -> bool:
+        """Whether the cup holds a still load of ``load_n`` (None: not catalogued, taken)."""
+        return load_n is None or load_n <= self._still_load_limit_n()
 
     def _still_load_n(self, seen, contact_world: np.ndarray) -> float | None:
         """grasp.still_load_n of ``seen`` sealed at ``contact_world`` (None: not catalogued)."""
@@ -1556,7 +1564,8 @@ class BinTransferProgram:
                             world_up_in_tool(contact_world),
                             self.settings.cup_radius_m, self.settings.cup_shear_friction)
 
-    def _pick_poses(self, pick_pose_world, relief_deg: float | None = None):
+    def _pick_poses(self, pick_pose_world, relief_deg: float | None = None,
+                    seen_world=None):
         current = self.io.tool_pose(self.io.named()["above_source"])
         upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg
                                   if relief_deg is None else relief_deg)
@@ -1572,9 +1581,11 @@ class BinTransferProgram:
         # that is less steep than a wall.
         up = pressed.copy()
         up[2, 3] += self.settings.approach_m
-        # "seen": the pick as perception offered it, which the attempt counts know it by (a
-        # retry moved off a wall asks for another "pose", the same pick to them)
-        return {"pose": pick_pose_world, "seen": pick_pose_world, "contact": pressed,
+        # "seen": the pick as perception offered it (``seen_world``; by default the pose),
+        # which the attempt counts know it by (a retry moved off a wall asks for another
+        # "pose", the same pick to them)
+        seen = pick_pose_world if seen_world is None else seen_world
+        return {"pose": pick_pose_world, "seen": seen, "contact": pressed,
                 "pre": along_tool_z(contact, -self.settings.approach_m), "up": up}
 
     def _while_descending(self, choose, lifts: list, lift_path, pace: str,
@@ -1667,13 +1678,12 @@ class BinTransferProgram:
             moved_pose, shift_m = shifted_from_walls(
                 pick["pose"], seen, self.io.bin_pose("source"), settings.wall_shift_within_m,
                 settings.cup_radius_m, settings.wall_shift_margin_m, settings.wall_shift_max_m)
-            moved = self._pick_poses(moved_pose)
-            load_n = self._still_load_n(seen, moved["contact"])
-            holdable = load_n is None or \
-                load_n <= settings.max_still_load_share * settings.cup_holding_force_n
-            if shift_m >= WALL_SHIFT_MIN_M and holdable:  # off centre, the peel grows
+            moved = self._pick_poses(moved_pose, seen_world=pick_seen) \
+                if shift_m >= WALL_SHIFT_MIN_M else None
+            # off centre, the peel grows: not where the cup could not hold it still there
+            if moved is not None and self._holds_still(self._still_load_n(seen,
+                                                                          moved["contact"])):
                 shifted, pick = f"wall shift {1000 * shift_m:.0f} mm", moved
-                pick["seen"] = pick_seen  # as perception offered it: what the counts know
                 descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                           "descend")
                 if not descend.failed:
@@ -1683,10 +1693,10 @@ class BinTransferProgram:
         for relief_deg in settings.reach_tilt_reliefs_deg:
             if relief_deg <= settings.approach_tilt_relief_deg:
                 continue
-            relieved = self._pick_poses(pick["pose"], relief_deg=relief_deg)
+            relieved = self._pick_poses(pick["pose"], relief_deg=relief_deg,
+                                        seen_world=pick_seen)
             if np.allclose(relieved["contact"], before["contact"], atol=1e-6):
                 break  # the face is level at the relief before: no more changes it
-            relieved["seen"] = pick_seen
             pick = before = relieved
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")
