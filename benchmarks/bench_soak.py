@@ -185,6 +185,9 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "picks_put_off_out_of_reach": sum(r.get("out_of_reach_put_off", 0) for r in runs),
         # picks left out as the same that found no seal on the object (per look, not attempts)
         "picks_left_out_same_unsealed": sum(r.get("same_unsealed_left", 0) for r in runs),
+        # approaches from over the target not taken: a later look saw their object moved (the
+        # arm went back over the source bin and looked again; not attempts)
+        "approaches_not_taken_moved": sum(r.get("approaches_moved", 0) for r in runs),
         "success_rate_of_descends": (attempts - failed) / descended if descended > 0 else None,
         "objects_total": sum(r["objects_total"] for r in runs),
         "objects_transferred": sum(r["objects_transferred"] for r in runs),

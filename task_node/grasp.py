@@ -310,3 +310,11 @@ def largest_footprint_m(objects: list[SeenObject],
         return None
     length, width = max(footprints, key=lambda f: f[0] * f[1])
     return length + margin_m, width + margin_m
+
+
+def moved_m(seen: SeenObject, later: list[SeenObject]) -> float:
+    """How far the centre of ``seen`` lies from the nearest object of its name in a later look
+    ``later`` [m]; inf where that look has none of its name (gone, or seen as something else).
+    Centres only: a box's symmetric fits turn it by half a turn without moving it."""
+    return min((float(np.linalg.norm(other.pose_world[:3, 3] - seen.pose_world[:3, 3]))
+                for other in later if other.name == seen.name), default=float("inf"))

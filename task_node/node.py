@@ -1045,6 +1045,7 @@ class TaskNode(Node):
             "unholdable_picks": list(program.unholdable_picks),
             "out_of_reach_put_off": program.out_of_reach_put_off,
             "same_unsealed_left": program.same_unsealed_left,
+            "approaches_moved": program.approaches_moved,
             "end_s": self.now_s(),
             "estop_presses": self._estop_presses - self._run_counts[0],
             "estop_interruptions": self.estop_interruptions - self._run_counts[1],

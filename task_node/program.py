@@ -49,6 +49,7 @@ from task_node.grasp import (
     held_box_in_tool,
     keep_yaw,
     largest_footprint_m,
+    moved_m,
     object_at,
     shifted_from_walls,
     still_load_n,
@@ -265,6 +266,14 @@ class TaskSettings:
     approach_from_target: bool = True
     # That point clears the top of every object seen in the source bin by this much [m].
     approach_clearance_m: float = 0.05
+    # Async, that approach is planned on the look taken during the transfer, about 1 s after
+    # the lift, while what the lift disturbed may still be moving: a tea box seen on the pile
+    # lay 100 mm lower when the cup came (seed 1037), a jar 44 mm; 9 of the 11 picks without a
+    # seal in the 1000-pick soak at a3c05ba were such approaches. A second look is asked for
+    # once the first is in (the arm still over the target); the approach is taken only where it
+    # sees the object's centre within approach_moved_m of where the first saw it, otherwise
+    # the arm goes back over the source bin and looks again from there. 0: no second look [m].
+    approach_moved_m: float = 0.01
     # The approach and the lift do not stop just above the pick: the planner rounds that
     # corner (blend_m), the tool at most this far [m] off it, well within the clearances
     # above (what lies around is at least approach_clearance_m below that point). 0: at rest.
@@ -289,6 +298,9 @@ class PickRecord:
     # which retry planned its descend after the first was refused (_descend_again): "other
     # posture" or "reach relief <deg> deg"; "" where the first was planned
     descend_retry: str = ""
+    # an approach from over the target: how far the later look saw the object from where the
+    # look it was planned on saw it ("4.2 mm", "gone"), or why it was not checked
+    approach_check: str = ""
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
 
@@ -311,6 +323,8 @@ class BinTransferProgram:
         self.unholdable_picks: list[dict] = []
         self.out_of_reach_put_off = 0  # picks not asked for: out of reach (_beyond_reach_m)
         self.same_unsealed_left = 0  # picks left out: the same as one that found no seal
+        # approaches from over the target not taken: a later look saw their object moved
+        self.approaches_moved = 0
         self.stuck_last_look: list = []  # objects the last look left out (the stir's targets)
         # the picks of the last look the task itself left out, and why (for the stop reason)
         self.left_out_last_look: list[str] = []
@@ -898,7 +912,9 @@ class BinTransferProgram:
                                          wait=settings.mode != "async")
             if isinstance(ahead, tuple):
                 approach = self._wait_plan(ahead[0], record, "approach")
-                if not approach.failed:  # straight to the next pick: no return
+                if not approach.failed and self._moved_since_seen(ahead, record):
+                    ahead = "moved"  # the usual way: back over the source bin, look again
+                elif not approach.failed:  # straight to the next pick: no return
                     if record.result == "transferred":
                         # Looked at once the arm is busy in the source bin (at the next lift or
                         # retreat): asked for during the approach, the look was processed while
@@ -906,7 +922,7 @@ class BinTransferProgram:
                         # waited for the lift; the next placement is chosen before either look
                         # is in, so it learns nothing later.
                         self._target_look_due = (record, spot, place_radius_m)
-                    planned_descend, approach_from = (approach, *ahead[1:]), slot
+                    planned_descend, approach_from = (approach, *ahead[1:4]), slot
                     self._close(record)
                     continue
             back = self._wait_plan(_asked(return_key), record, "return")
@@ -918,14 +934,14 @@ class BinTransferProgram:
             if record.result == "transferred" and settings.mode == "async":
                 self._look_at_target(record, spot, place_radius_m, back.duration_s)
             if isinstance(ahead, tuple):  # its approach could not be planned: the usual way
-                _, pick, seen, detection = ahead
+                _, pick, seen, detection, _ = ahead
                 if settings.mode == "async":  # its descend planned while the arm returns
                     planned_descend = (self._request_descend(above_source, pick), pick, seen,
                                        detection)
                 else:  # sense, plan, move: planned once there, from the same look
                     still_valid = detection
                 self._execute(back, "return", record)
-            elif ahead is not None:  # the look found nothing to pick: look again, from there
+            elif ahead is not None:  # nothing to pick, or it moved: look again, from there
                 self._execute(back, "return", record)
                 detection_key = self._sense(io.now_s())
             elif settings.mode == "async":
@@ -1281,9 +1297,11 @@ class BinTransferProgram:
     def _look_ahead(self, slot_q, detection_key, attempts_by_object, record, wait=False):
         """The next pick's approach from over the target slot ``slot_q``, asked of the planner
         once the source camera's look ``detection_key`` is in (without ``wait``: None while it
-        is not). Returns (approach key, pick, object, detection), or "nothing" when the look
-        gives no pick (empty, an error, or nothing pickable: the usual way then looks again
-        from over the source bin, where its stop and stir rules apply)."""
+        is not). Returns (approach key, pick, object, detection, the later look's key or None),
+        or "nothing" when the look gives no pick (empty, an error, or nothing pickable: the
+        usual way then looks again from over the source bin, where its stop and stir rules
+        apply). The later look (async, with approach_moved_m) is asked for at once: the arm is
+        over the target, out of the source camera's view, until the approach."""
         if not wait and not self.io.detection_ready(detection_key):
             return None
         detection = self._wait_detection(detection_key, record)
@@ -1294,7 +1312,31 @@ class BinTransferProgram:
         pick, seen = choice
         key = self.io.plan_cartesian(slot_q, self._approach_waypoints(pick, seen, detection),
                                      f"start=planned;via=above_source{self._blend()}")
-        return key, pick, seen, detection
+        check = self._sense(self.io.now_s()) if not wait and seen is not None and \
+            self.settings.approach_moved_m > 0 else None
+        return key, pick, seen, detection, check
+
+    def _moved_since_seen(self, ahead, record: PickRecord) -> bool:
+        """Whether the later look of ``ahead`` (_look_ahead) saw its object's centre farther
+        than approach_moved_m from where the look it was planned on saw it, or saw none of its
+        name; written in the record. A later look that failed says nothing: the approach is
+        taken, as it was without one."""
+        _, _, seen, _, check_key = ahead
+        if check_key is None:
+            return False
+        later = self._wait_detection(check_key, record)
+        if later.result == "error":
+            record.approach_check = f"not checked: {later.reason}"
+            return False
+        moved = moved_m(seen, later.objects)
+        record.approach_check = f"{1000 * moved:.1f} mm" if math.isfinite(moved) else "gone"
+        if moved <= self.settings.approach_moved_m:
+            return False
+        self.approaches_moved += 1
+        record.add_note(f"approach from over the target not taken: a later look saw the "
+                        f"{seen.name} {record.approach_check} from where the look it was "
+                        "planned on saw it; back over the source bin, to look again")
+        return True
 
     def _approach_waypoints(self, pick, seen, detection) -> list:
         """Where the approach from over the target comes down to: just above the pick (its

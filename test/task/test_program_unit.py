@@ -856,7 +856,7 @@ def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
     class LookIo(HoldingIo):
         def __init__(self):
             super().__init__()
-            self.ready, self.asked = False, []
+            self.ready, self.asked, self.looks = False, [], []
 
         def named(self):
             return {"above_source": np.zeros(7)}
@@ -871,6 +871,10 @@ def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
             self.asked.append((np.asarray(start), [np.asarray(p) for p in poses], options))
             return "approach"
 
+        def request_detection(self, not_before_s, bin_name="source"):
+            self.looks.append(bin_name)
+            return "later look"
+
     low, tall = seen("tea_box", 0.10), seen("cereal_box", 0.30)
     pick_pose = np.eye(4)
     pick_pose[:3, :3] = np.diag([1.0, -1.0, -1.0])  # the cup's z down, onto the face
@@ -884,8 +888,10 @@ def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
     assert task._look_ahead(slot_q, "look", AttemptCounts(), PickRecordStub()) is None
     assert io.asked == []
     io.ready = True
-    key, pick, object_seen, _ = task._look_ahead(slot_q, "look", AttemptCounts(), PickRecordStub())
+    key, pick, object_seen, _, check = task._look_ahead(slot_q, "look", AttemptCounts(),
+                                                        PickRecordStub())
     assert key == "approach" and object_seen is low
+    assert check == "later look" and io.looks == ["source"]  # the second look, asked at once
     start, poses, options = io.asked[-1]
     assert np.array_equal(start, slot_q) and "via=above_source" in options
     assert [p[2, 3] for p in poses] == pytest.approx([0.18, 0.096])  # pre, then contact
