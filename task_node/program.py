@@ -272,8 +272,11 @@ class TaskSettings:
     # seal in the 1000-pick soak at a3c05ba were such approaches. A second look is asked for
     # once the first is in (the arm still over the target); the approach is taken only where it
     # sees the object's centre within approach_moved_m of where the first saw it, otherwise
-    # the arm goes back over the source bin and looks again from there. 0: no second look [m].
-    approach_moved_m: float = 0.01
+    # the arm goes back over the source bin and looks again from there. Over 48 such pairs of
+    # looks (seeds 1036-1040), objects that lay still were seen 0.1-3.7 mm apart; a lying can
+    # 5 mm off its top line leaves part of the lip off it. A check that says moved costs a
+    # return (about 2 s), one that misses, an attempt. 0: no second look [m].
+    approach_moved_m: float = 0.006
     # The approach and the lift do not stop just above the pick: the planner rounds that
     # corner (blend_m), the tool at most this far [m] off it, well within the clearances
     # above (what lies around is at least approach_clearance_m below that point). 0: at rest.

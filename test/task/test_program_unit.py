@@ -905,6 +905,52 @@ def test_the_next_pick_is_approached_from_over_the_target_once_its_look_is_in():
     assert task._look_ahead(slot_q, "look", AttemptCounts(), PickRecordStub()) == "nothing"
 
 
+def test_an_approach_is_taken_only_where_a_later_look_sees_its_object_where_it_was():
+    """The approach from over the target is planned on the look taken during the transfer;
+    the later one must see the object's centre within approach_moved_m of where that look
+    saw it. Moved farther, gone, or the bin seen empty: not taken (the arm goes back over the
+    source bin and looks again), counted and said in the record. A later look that failed
+    says nothing: taken, as without one; so is one where no later look was asked for."""
+    from task_node.grasp import SeenObject, moved_m
+
+    def tea_box(x, y=0.0):
+        pose = np.eye(4)
+        pose[:3, 3] = (x, y, 0.10)
+        return SeenObject("tea_box", pose, np.array([0.12, 0.07, 0.15]), False)
+
+    seen = tea_box(0.50)
+    assert moved_m(seen, [tea_box(0.504, 0.003)]) == pytest.approx(0.005)
+    assert moved_m(seen, [tea_box(0.60), tea_box(0.51)]) == pytest.approx(0.01)  # the nearest
+    can = SeenObject("can", seen.pose_world, np.array([0.066, 0.066, 0.12]), True)
+    assert moved_m(seen, [can]) == float("inf")  # only others of its name count
+
+    class LaterIo(HoldingIo):
+        def wait_detection(self, key, timeout_s):
+            return later
+
+    def look(result, objects, reason=""):
+        return type("D", (), {"result": result, "reason": reason, "objects": objects,
+                              "requested_s": 0.0, "answered_s": 0.0, "image_stamp_s": 0.0,
+                              "frame_wait_ms": None, "queue_ms": None, "latency_ms": 200.0})()
+
+    task = BinTransferProgram(LaterIo(), TaskSettings(approach_moved_m=0.01))
+    ahead = ("approach", {}, seen, None, "later look")
+    cases = [  # (later look, moved, what the record says)
+        (look("ok", [tea_box(0.506)]), False, "6.0 mm"),
+        (look("ok", [tea_box(0.50, 0.014)]), True, "14.0 mm"),
+        (look("ok", [can]), True, "gone"),
+        (look("empty", []), True, "gone"),
+        (look("error", [], "no frame"), False, "not checked: no frame"),
+    ]
+    for later, moved, said in cases:
+        record = PickRecord(1)
+        assert task._moved_since_seen(ahead, record) is moved, said
+        assert record.approach_check == said
+        assert ("not taken" in record.note) is moved
+    assert task.approaches_moved == 3
+    assert task._moved_since_seen(("approach", {}, seen, None, None), PickRecord(2)) is False
+
+
 def test_a_pick_goes_to_an_object_that_has_not_just_failed_while_the_look_offers_one():
     """Perception's order, but an object that failed since an object last came out of the bin
     is put off; only objects over the attempt limit are left out."""
