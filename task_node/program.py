@@ -301,9 +301,9 @@ class PickRecord:
     # which retry planned its descend after the first was refused (_descend_again): "other
     # posture" or "reach relief <deg> deg"; "" where the first was planned
     descend_retry: str = ""
-    # an approach from over the target: how far the later look saw the object from where the
-    # look it was planned on saw it ("4.2 mm", "gone"), or why it was not checked
-    approach_check: str = ""
+    # the next pick's approach from over this one's slot: how far the later look saw its object
+    # from where the look it was planned on saw it ("4.2 mm", "gone"), or why not checked
+    next_approach_check: str = ""
     target_heights: str = ""  # the target camera's height grid after it (HeightGrid.encode)
     note: str = ""  # why a pick could not be planned, or a recovery did not happen
 
@@ -1329,15 +1329,16 @@ class BinTransferProgram:
             return False
         later = self._wait_detection(check_key, record)
         if later.result == "error":
-            record.approach_check = f"not checked: {later.reason}"
+            record.next_approach_check = f"not checked: {later.reason}"
             return False
         moved = moved_m(seen, later.objects)
-        record.approach_check = f"{1000 * moved:.1f} mm" if math.isfinite(moved) else "gone"
+        record.next_approach_check = f"{1000 * moved:.1f} mm" if math.isfinite(moved) \
+            else "gone"
         if moved <= self.settings.approach_moved_m:
             return False
         self.approaches_moved += 1
         record.add_note(f"approach from over the target not taken: a later look saw the "
-                        f"{seen.name} {record.approach_check} from where the look it was "
+                        f"{seen.name} {record.next_approach_check} from where the look it was "
                         "planned on saw it; back over the source bin, to look again")
         return True
 

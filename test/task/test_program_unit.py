@@ -925,15 +925,19 @@ def test_an_approach_is_taken_only_where_a_later_look_sees_its_object_where_it_w
     assert moved_m(seen, [can]) == float("inf")  # only others of its name count
 
     class LaterIo(HoldingIo):
+        later = None
+
         def wait_detection(self, key, timeout_s):
-            return later
+            assert key == "later look"
+            return self.later
 
     def look(result, objects, reason=""):
         return type("D", (), {"result": result, "reason": reason, "objects": objects,
                               "requested_s": 0.0, "answered_s": 0.0, "image_stamp_s": 0.0,
                               "frame_wait_ms": None, "queue_ms": None, "latency_ms": 200.0})()
 
-    task = BinTransferProgram(LaterIo(), TaskSettings(approach_moved_m=0.01))
+    io = LaterIo()
+    task = BinTransferProgram(io, TaskSettings(approach_moved_m=0.01))
     ahead = ("approach", {}, seen, None, "later look")
     cases = [  # (later look, moved, what the record says)
         (look("ok", [tea_box(0.506)]), False, "6.0 mm"),
@@ -943,9 +947,9 @@ def test_an_approach_is_taken_only_where_a_later_look_sees_its_object_where_it_w
         (look("error", [], "no frame"), False, "not checked: no frame"),
     ]
     for later, moved, said in cases:
-        record = PickRecord(1)
+        io.later, record = later, PickRecord(1)
         assert task._moved_since_seen(ahead, record) is moved, said
-        assert record.approach_check == said
+        assert record.next_approach_check == said
         assert ("not taken" in record.note) is moved
     assert task.approaches_moved == 3
     assert task._moved_since_seen(("approach", {}, seen, None, None), PickRecord(2)) is False
