@@ -202,6 +202,14 @@ class TaskSettings:
     wall_shift_within_m: float = 0.08
     wall_shift_margin_m: float = 0.005
     wall_shift_max_m: float = 0.03
+    # A descend refused as out of reach or for a joint jump, the other posture refused too,
+    # is asked for with the approach along the cup's axis this short (at the usual relief,
+    # then after each relief refused so): the pre pose nearer the face. Replanned offline
+    # from the 26 descends refused so in the planner logs of the 1000-pick soaks at a3c05ba
+    # and 78821b4 (their starts and poses as logged): 30 mm planned 13 at the usual relief,
+    # where the reliefs alone planned 20 (7 of them at 13 deg, where the seal is least sure)
+    # and 5 not at all; with 30 mm after each relief too, 3 were left unplanned [m].
+    short_approach_m: float = 0.03
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     max_attempts_per_object: int = 3
@@ -1611,7 +1619,11 @@ class BinTransferProgram:
                             self.settings.cup_radius_m, self.settings.cup_shear_friction)
 
     def _pick_poses(self, pick_pose_world, relief_deg: float | None = None,
-                    seen_world=None):
+                    seen_world=None, approach_m: float | None = None):
+        """The poses of a pick at ``pick_pose_world``: "contact" (pressed), "pre" (``approach_m``
+        back along the cup's axis; default ``TaskSettings.approach_m``), "up" (the lift's end)
+        and the poses it is known by ("pose", "seen")."""
+        approach_m = self.settings.approach_m if approach_m is None else approach_m
         current = self.io.tool_pose(self.io.named()["above_source"])
         upright = toward_vertical(pick_pose_world, self.settings.approach_tilt_relief_deg
                                   if relief_deg is None else relief_deg)
@@ -1632,7 +1644,7 @@ class BinTransferProgram:
         # "pose", the same pick to them)
         seen = pick_pose_world if seen_world is None else seen_world
         return {"pose": pick_pose_world, "seen": seen, "contact": pressed,
-                "pre": along_tool_z(contact, -self.settings.approach_m), "up": up}
+                "pre": along_tool_z(contact, -approach_m), "up": up}
 
     def _while_descending(self, choose, lifts: list, lift_path, pace: str,
                           until_s: float, suction_after_s: float = 0.0) -> None:
@@ -1697,18 +1709,19 @@ class BinTransferProgram:
         """After a descend that could not be planned: where the line from above_source ran
         into a joint limit or a jump, a joint move onto the pick's first waypoint in another
         posture of the arm and straight down from there (the planner's ``via`` does that
-        where its line cannot); then, for those refusals and for the tool's extrusion or cup
-        against a wall (``RELIEF_HELPS``), the face approached closer to vertical
-        (``reach_tilt_reliefs_deg``, each in turn), where that changes the pose. Returns the
-        last descend tried and its pick; the retry that planned it is kept in
-        ``record.descend_retry``.
+        where its line cannot), then the approach shortened (``short_approach_m``); then, for
+        those refusals and for the tool's extrusion or cup against a wall (``RELIEF_HELPS``),
+        the face approached closer to vertical (``reach_tilt_reliefs_deg``, each in turn,
+        each with the shortened approach after it where the refusal was one of reach), where
+        that changes the pose. Returns the last descend tried and its pick; the retry that
+        planned it is kept in ``record.descend_retry``.
 
         The cup is not turned about its axis (until this stop it was, 90, -90 and 180 deg,
         where the extrusion touched a wall): extrusion and cup are cylinders on that axis,
         so a turn moves neither, and in the 300- and 600-pick soaks since 22c7760 no turn
         planned a descend; each cost three planning requests while the arm waited."""
         settings = self.settings
-        if OUT_OF_REACH in descend.reason or JOINT_JUMP in descend.reason:
+        if _reach_refused(descend):
             waypoints = self._approach_waypoints(pick, seen, detection) \
                 if detection is not None else [pick["pre"], pick["contact"]]
             other_posture = self._wait_plan(self.io.plan_cartesian(
@@ -1717,6 +1730,9 @@ class BinTransferProgram:
             if not other_posture.failed:
                 record.descend_retry = "other posture"
                 return other_posture, pick
+            shortened = self._shorter_approach(pick, above_source, record)
+            if shortened is not None:
+                return shortened
         if not any(mark in descend.reason for mark in RELIEF_HELPS):
             return descend, pick
         shifted, pick_seen = "", pick["seen"]
@@ -1746,11 +1762,37 @@ class BinTransferProgram:
             pick = before = relieved
             descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                       "descend")
+            retry = ", ".join(filter(None, (shifted, f"reach relief {relief_deg:g} deg")))
             if not descend.failed:
-                record.descend_retry = ", ".join(
-                    filter(None, (shifted, f"reach relief {relief_deg:g} deg")))
+                record.descend_retry = retry
                 break
+            if _reach_refused(descend):
+                shortened = self._shorter_approach(pick, above_source, record, relief_deg,
+                                                   retry)
+                if shortened is not None:
+                    return shortened
         return descend, pick
+
+    def _shorter_approach(self, pick, above_source, record, relief_deg: float | None = None,
+                          before: str = ""):
+        """``pick`` asked for again with its approach along the cup's axis shortened to
+        ``short_approach_m`` (the pre pose nearer the face: the line from above_source ends
+        less far out, or less folded in, than at the usual approach), for a descend refused as
+        out of reach or for a joint jump; at ``relief_deg`` (None: the usual relief). Returns
+        (descend, pick) where that planned, else None; the retry is kept in
+        ``record.descend_retry``, after ``before`` (the retries it was asked on)."""
+        short_m = self.settings.short_approach_m
+        if not 0.0 < short_m < self.settings.approach_m:
+            return None
+        short = self._pick_poses(pick["pose"], relief_deg=relief_deg, seen_world=pick["seen"],
+                                 approach_m=short_m)
+        descend = self._wait_plan(self._request_descend(above_source, short), record,
+                                  "descend")
+        if descend.failed:
+            return None
+        record.descend_retry = ", ".join(
+            filter(None, (before, f"short approach {1000 * short_m:.0f} mm")))
+        return descend, short
 
     def _request_descend(self, above_source, pick):
         return self.io.plan_cartesian(above_source, [pick["pre"], pick["contact"]],
@@ -1779,6 +1821,11 @@ def suction_on_after_s(times_s, tips_world, above_source_xyz_world,
     halfway = np.flatnonzero(distances_m <= 0.5 * distances_m[0])
     index = int(halfway[0]) if len(halfway) else int(np.argmin(distances_m))
     return float(times_s[index])
+
+
+def _reach_refused(descend) -> bool:
+    """Whether the planner refused ``descend`` as out of reach or for a joint jump."""
+    return OUT_OF_REACH in descend.reason or JOINT_JUMP in descend.reason
 
 
 def _name(record: PickRecord) -> str | None:

@@ -1250,17 +1250,37 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     assert not descend.failed and len(io.asked) == 1 and again is pick
     assert "via=above_source" in io.options[0] and record.descend_retry == "other posture"
     np.testing.assert_allclose(io.asked[0][-1], pick["contact"])
-    # ... and where no posture reaches it either, the face closer to vertical, on the line,
-    # the least relief first.
+    # ... where no posture reaches it either, the same pick on the line with its approach
+    # shortened: the pre pose nearer the face along the cup's axis, the cup as it was...
     io, record, descend, again = retried(out_of_reach, [out_of_reach, ""])
     assert not descend.failed and len(io.asked) == 2 and "via=" not in io.options[1]
+    assert record.descend_retry == "short approach 30 mm"
+    np.testing.assert_allclose(again["contact"], pick["contact"])
+    np.testing.assert_allclose(again["up"], pick["up"])
+    shortened = again["contact"][:3, 3] - again["pre"][:3, 3]
+    np.testing.assert_allclose(shortened, (settings.short_approach_m + settings.press_m)
+                               * pick["contact"][:3, 2], atol=1e-12)
+    np.testing.assert_allclose(io.asked[1][0], again["pre"])
+    # ... then the face closer to vertical, on the line, the least relief first, each at the
+    # usual approach and then shortened.
+    io, record, descend, again = retried(out_of_reach, [out_of_reach] * 2 + [""])
+    assert not descend.failed and len(io.asked) == 3 and "via=" not in io.options[2]
     assert record.descend_retry == "reach relief 12 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(18.0)
-    io, record, descend, again = retried(out_of_reach, [out_of_reach, out_of_reach, ""])
-    assert not descend.failed and len(io.asked) == 3 and "via=" not in io.options[2]
-    assert tilt_deg(io.asked[1][-1]) == pytest.approx(18.0)
+    io, record, descend, again = retried(out_of_reach, [out_of_reach] * 3 + [""])
+    assert not descend.failed and len(io.asked) == 4
+    assert record.descend_retry == "reach relief 12 deg, short approach 30 mm"
+    assert tilt_deg(again["contact"]) == pytest.approx(18.0)
+    assert np.linalg.norm(again["contact"][:3, 3] - again["pre"][:3, 3]) == pytest.approx(
+        settings.short_approach_m + settings.press_m)
+    io, record, descend, again = retried(out_of_reach, [out_of_reach] * 4 + [""])
+    assert not descend.failed and len(io.asked) == 5 and "via=" not in io.options[4]
+    assert tilt_deg(io.asked[2][-1]) == pytest.approx(18.0)
     assert record.descend_retry == "reach relief 13 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
+    # Every retry refused: the last one tried is returned, the record says none planned.
+    io, record, descend, again = retried(out_of_reach, [out_of_reach] * 6)
+    assert descend.failed and len(io.asked) == 6 and record.descend_retry == ""
     unpressed = along_tool_z(again["contact"], -settings.press_m)
     np.testing.assert_allclose(unpressed[:3, 3], face[:3, 3])  # the same point
     # A collision of the arm's own links: nothing more to try.
@@ -1287,20 +1307,21 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     assert tilt_deg(io.asked[0][-1]) == pytest.approx(18.0)
     assert record.descend_retry == "reach relief 13 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
-    # A joint jump (the same joint limit, a step earlier): the other posture, then the relief.
+    # A joint jump (the same joint limit, a step earlier): the other posture, the shorter
+    # approach, then the relief.
     jump = ("Cartesian path achieved 59.4 % of the line: waypoint 0: a 6.2 deg joint jump "
             "between IK steps (limit 5.7 deg; a singularity or a joint limit on the way)")
-    io, record, descend, again = retried(jump, [jump, ""])
+    io, record, descend, again = retried(jump, [jump, jump, ""])
     assert not descend.failed and "via=above_source" in io.options[0]
-    assert "via=" not in io.options[1] and record.descend_retry == "reach relief 12 deg"
+    assert "via=" not in io.options[2] and record.descend_retry == "reach relief 12 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(18.0)
     # A face the usual relief already made level: the relief would ask the same again.
     level = np.diag([1.0, -1.0, -1.0, 1.0])
     level[:3, :3] = Rotation.from_euler("x", 8, degrees=True).as_matrix() @ level[:3, :3]
     level_pick = task._pick_poses(level)
     assert tilt_deg(level_pick["contact"]) == pytest.approx(0.0, abs=1e-4)
-    io, record, descend, again = retried(out_of_reach, [out_of_reach], level_pick)
-    assert descend.failed and len(io.asked) == 1 and "via=above_source" in io.options[0]
+    io, record, descend, again = retried(out_of_reach, [out_of_reach] * 2, level_pick)
+    assert descend.failed and len(io.asked) == 2 and "via=above_source" in io.options[0]
     assert again is level_pick and record.descend_retry == ""
     io, record, descend, again = retried(tool_collision, [], level_pick)
     assert descend.failed and io.asked == [] and record.descend_retry == ""  # nothing to try
