@@ -32,6 +32,7 @@ import functools
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -289,6 +290,19 @@ class TaskSettings:
     # corner (blend_m), the tool at most this far [m] off it, well within the clearances
     # above (what lies around is at least approach_clearance_m below that point). 0: at rest.
     corner_blend_m: float = 0.02
+
+
+class PlannedPick(NamedTuple):
+    """A pick whose descend (or approach from over the target slot) was asked for ahead:
+    ``plan``, the planner's key for it (or, once taken, the plan itself), the pick's poses,
+    the object and the look it was chosen on, and the key of a later look it is checked
+    against before an approach from over the target (None: none asked for)."""
+
+    plan: object
+    pick: dict
+    seen: object
+    detection: object
+    check_key: str | None = None
 
 
 @dataclass
@@ -577,7 +591,7 @@ class BinTransferProgram:
         empty_in_a_row = errors_in_a_row = unpickable_in_a_row = 0
         attempts_by_object = AttemptCounts()
         index = 0
-        planned_descend = None  # (plan key, pick, object, detection) planned ahead in async
+        planned_descend = None  # a PlannedPick, planned ahead in async
         approach_from = ""  # the target slot a planned approach starts at (then not a key)
         # A detection to choose from again: no descend could be planned to its best pick and
         # the arm has not moved since, so what it saw still holds.
@@ -647,7 +661,7 @@ class BinTransferProgram:
                 self._enter(Phase.PLAN_DESCEND, record)
                 descend_key = self._request_descend(above_source, pick)
             else:
-                descend_key, pick, seen, detection = planned_descend
+                descend_key, pick, seen, detection, _ = planned_descend
                 planned_descend = None
                 self._enter(Phase.PLAN_DESCEND, record)
             record.object_name = seen.name if seen else "unknown"
@@ -921,8 +935,8 @@ class BinTransferProgram:
                 key = detection_key if settings.mode == "async" else self._sense(io.now_s())
                 ahead = self._look_ahead(named[slot], key, attempts_by_object, record,
                                          wait=settings.mode != "async")
-            if isinstance(ahead, tuple):
-                approach = self._wait_plan(ahead[0], record, "approach")
+            if isinstance(ahead, PlannedPick):
+                approach = self._wait_plan(ahead.plan, record, "approach")
                 if not approach.failed and self._moved_since_seen(ahead, record):
                     ahead = "moved"  # the usual way: back over the source bin, look again
                 elif not approach.failed:  # straight to the next pick: no return
@@ -933,7 +947,8 @@ class BinTransferProgram:
                         # waited for the lift; the next placement is chosen before either look
                         # is in, so it learns nothing later.
                         self._target_look_due = (record, spot, place_radius_m)
-                    planned_descend, approach_from = (approach, *ahead[1:4]), slot
+                    planned_descend = ahead._replace(plan=approach, check_key=None)
+                    approach_from = slot
                     self._close(record)
                     continue
             back = self._wait_plan(_asked(return_key), record, "return")
@@ -944,13 +959,12 @@ class BinTransferProgram:
             # sequential, after it, and the arm waits for the look.
             if record.result == "transferred" and settings.mode == "async":
                 self._look_at_target(record, spot, place_radius_m, back.duration_s)
-            if isinstance(ahead, tuple):  # its approach could not be planned: the usual way
-                _, pick, seen, detection, _ = ahead
+            if isinstance(ahead, PlannedPick):  # its approach could not be planned: the usual way
                 if settings.mode == "async":  # its descend planned while the arm returns
-                    planned_descend = (self._request_descend(above_source, pick), pick, seen,
-                                       detection)
+                    planned_descend = ahead._replace(
+                        plan=self._request_descend(above_source, ahead.pick), check_key=None)
                 else:  # sense, plan, move: planned once there, from the same look
-                    still_valid = detection
+                    still_valid = ahead.detection
                 self._execute(back, "return", record)
             elif ahead is not None:  # nothing to pick, or it moved: look again, from there
                 self._execute(back, "return", record)
@@ -1308,8 +1322,8 @@ class BinTransferProgram:
     def _look_ahead(self, slot_q, detection_key, attempts_by_object, record, wait=False):
         """The next pick's approach from over the target slot ``slot_q``, asked of the planner
         once the source camera's look ``detection_key`` is in (without ``wait``: None while it
-        is not). Returns (approach key, pick, object, detection, the later look's key or None),
-        or "nothing" when the look gives no pick (empty, an error, or nothing pickable: the
+        is not). Returns a ``PlannedPick`` (the approach's key, with the later look's key or
+        None), or "nothing" when the look gives no pick (empty, an error, or nothing pickable: the
         usual way then looks again from over the source bin, where its stop and stir rules
         apply). The later look (async, with approach_moved_m) is asked for at once: the arm is
         over the target, out of the source camera's view, until the approach."""
@@ -1325,17 +1339,17 @@ class BinTransferProgram:
                                      f"start=planned;via=above_source{self._blend()}")
         check = self._sense(self.io.now_s()) if not wait and seen is not None and \
             self.settings.approach_moved_m > 0 else None
-        return key, pick, seen, detection, check
+        return PlannedPick(key, pick, seen, detection, check)
 
     def _moved_since_seen(self, ahead, record: PickRecord) -> bool:
         """Whether the later look of ``ahead`` (_look_ahead) saw its object's centre farther
         than approach_moved_m from where the look it was planned on saw it, or saw none of its
         name; written in the record. A later look that failed says nothing: the approach is
         taken, as it was without one."""
-        _, _, seen, _, check_key = ahead
-        if check_key is None:
+        seen = ahead.seen
+        if ahead.check_key is None:
             return False
-        later = self._wait_detection(check_key, record)
+        later = self._wait_detection(ahead.check_key, record)
         if later.result == "error":
             record.next_approach_check = f"not checked: {later.reason}"
             return False
@@ -1375,7 +1389,8 @@ class BinTransferProgram:
             choice = self._choose(detection, attempts_by_object)
             if choice is not None:
                 pick, seen = choice
-                ahead = (self._request_descend(above_source, pick), pick, seen, detection)
+                ahead = PlannedPick(self._request_descend(above_source, pick), pick, seen,
+                                    detection)
             else:
                 ahead = "nothing"
         else:

@@ -12,6 +12,7 @@ from task_node.program import (
     BinTransferProgram,
     ExecutionFailed,
     PickRecord,
+    PlannedPick,
     TaskFailed,
     TaskSettings,
 )
@@ -938,7 +939,7 @@ def test_an_approach_is_taken_only_where_a_later_look_sees_its_object_where_it_w
 
     io = LaterIo()
     task = BinTransferProgram(io, TaskSettings(approach_moved_m=0.01))
-    ahead = ("approach", {}, seen, None, "later look")
+    ahead = PlannedPick("approach", {}, seen, None, "later look")
     cases = [  # (later look, moved, what the record says)
         (look("ok", [tea_box(0.506)]), False, "6.0 mm"),
         (look("ok", [tea_box(0.50, 0.014)]), True, "14.0 mm"),
@@ -952,7 +953,8 @@ def test_an_approach_is_taken_only_where_a_later_look_sees_its_object_where_it_w
         assert record.next_approach_check == said
         assert ("not taken" in record.note) is moved
     assert task.approaches_moved == 3
-    assert task._moved_since_seen(("approach", {}, seen, None, None), PickRecord(2)) is False
+    unchecked = PlannedPick("approach", {}, seen, None)
+    assert task._moved_since_seen(unchecked, PickRecord(2)) is False
 
 
 def test_a_pick_goes_to_an_object_that_has_not_just_failed_while_the_look_offers_one():
