@@ -1280,7 +1280,8 @@ def test_a_descend_out_of_reach_is_tried_once_more_closer_to_vertical():
     assert tilt_deg(io.asked[2][-1]) == pytest.approx(18.0)
     assert record.descend_retry == "reach relief 13 deg"
     assert tilt_deg(again["contact"]) == pytest.approx(17.0)
-    # Every retry refused: the last one tried is returned, the record says none planned.
+    # Every retry refused: the last relief's refusal is returned, the record says none
+    # planned.
     io, record, descend, again = retried(out_of_reach, [out_of_reach] * 6)
     assert descend.failed and len(io.asked) == 6 and record.descend_retry == ""
     unpressed = along_tool_z(again["contact"], -settings.press_m)
