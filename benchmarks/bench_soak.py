@@ -154,6 +154,24 @@ def lag_summary(runs: list[dict]) -> dict:
             "max": float(max(lags))}
 
 
+def lost_during(runs: list[dict]) -> dict[str, int]:
+    """How many times an object left the bins for good (or for a while: each time counts),
+    by the arm's motion running then ("lift", "transfer", ...; "standing" between moves), from
+    each run's object events and motion intervals (evaluation: the simulator's ground
+    truth)."""
+    counts: dict[str, int] = {}
+    for run in runs:
+        motion = run.get("motion", [])
+        for event in run.get("object_events", []):
+            t_s, _, before, after = event
+            if after != "lost" or before == "lost":
+                continue
+            during = next((label for start, end, label in motion if start <= t_s <= end),
+                          "standing")
+            counts[during] = counts.get(during, 0) + 1
+    return dict(sorted(counts.items(), key=lambda item: -item[1]))
+
+
 def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
                  growth_limit: float = 0.10, success_target: float = 0.99,
                  baseline_peak_kb=None, final_peak_kb=None) -> dict:
@@ -183,6 +201,8 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         # picks the task put off as out of the arm's reach (task_node/reach.py), per look: an
         # object seen in three looks counts three times (not attempts)
         "picks_put_off_out_of_reach": sum(r.get("out_of_reach_put_off", 0) for r in runs),
+        # looks whose pick was put after one on an object another lies on (not attempts)
+        "picks_put_after_resting": sum(r.get("put_after_resting", 0) for r in runs),
         # picks left out as the same that found no seal on the object (per look, not attempts)
         "picks_left_out_same_unsealed": sum(r.get("same_unsealed_left", 0) for r in runs),
         # approaches from over the target not taken: a later look saw their object moved (the
@@ -192,6 +212,7 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "objects_total": sum(r["objects_total"] for r in runs),
         "objects_transferred": sum(r["objects_transferred"] for r in runs),
         "objects_lost": sum(r["objects_lost"] for r in runs),
+        "objects_lost_during": lost_during(runs),
         "rss_kb_baseline": baseline_kb,
         "rss_kb_final": final_kb,
         "rss_growth": growth,

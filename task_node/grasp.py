@@ -318,3 +318,46 @@ def moved_m(seen: SeenObject, later: list[SeenObject]) -> float:
     Centres only: a box's symmetric fits turn it by half a turn without moving it."""
     return min((float(np.linalg.norm(other.pose_world[:3, 3] - seen.pose_world[:3, 3]))
                 for other in later if other.name == seen.name), default=float("inf"))
+
+
+def top_z_over_m(seen: SeenObject, xy_world, grown_m: float = 0.0) -> float | None:
+    """World z where the vertical line through ``xy_world`` leaves the seen object's box (its
+    top there, the box grown by ``grown_m`` each way); None where the line misses it."""
+    rotation, centre = seen.pose_world[:3, :3], seen.pose_world[:3, 3]
+    half = seen.size_m / 2 + grown_m
+    start = rotation.T @ (np.array([xy_world[0], xy_world[1], centre[2]]) - centre)
+    direction = rotation.T @ np.array([0.0, 0.0, 1.0])
+    low, high = -np.inf, np.inf
+    for axis in range(3):
+        if abs(direction[axis]) < 1e-9:
+            if abs(start[axis]) > half[axis]:
+                return None
+            continue
+        a = (-half[axis] - start[axis]) / direction[axis]
+        b = (half[axis] - start[axis]) / direction[axis]
+        low, high = max(low, min(a, b)), min(high, max(a, b))
+    if low > high:
+        return None
+    return float(centre[2] + high)
+
+
+def resting_on(seen: SeenObject, objects: list[SeenObject], grown_m: float,
+               gap_m: float) -> list[SeenObject]:
+    """The other seen objects lying on ``seen``: each whose centre is over the seen box (grown
+    by ``grown_m``; a box leaning on it has its centre a little past its edge) and above its
+    top there by no more than its own half extent plus ``gap_m``. Lifted, ``seen`` takes
+    them up with it or pulls their support away: in the 1000-pick soak at a171097, 11 of the
+    12 objects lost left the source bin while a shoe box, a cereal box or a jar under them
+    was lifted."""
+    on = []
+    for other in objects:
+        if other is seen:
+            continue
+        centre = other.pose_world[:3, 3]
+        top_z = top_z_over_m(seen, centre[:2], grown_m)
+        if top_z is None or centre[2] <= top_z:
+            continue
+        reach_m = 0.5 * float(np.abs(other.pose_world[2, :3]) @ other.size_m)
+        if centre[2] - reach_m <= top_z + gap_m:
+            on.append(other)
+    return on

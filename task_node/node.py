@@ -1044,6 +1044,7 @@ class TaskNode(Node):
             "stirs": [vars(r) for r in program.stir_records],
             "unholdable_picks": list(program.unholdable_picks),
             "out_of_reach_put_off": program.out_of_reach_put_off,
+            "put_after_resting": program.put_after_resting,
             "same_unsealed_left": program.same_unsealed_left,
             "approaches_moved": program.approaches_moved,
             "end_s": self.now_s(),

@@ -52,6 +52,7 @@ from task_node.grasp import (
     largest_footprint_m,
     moved_m,
     object_at,
+    resting_on,
     shifted_from_walls,
     still_load_n,
     tilted_from_walls,
@@ -83,6 +84,11 @@ LIFT_VERDICT_POLL_S = 0.02  # [s]
 # on 200 random tilted faces the planner planned none beyond 0, and every refusal but two lay
 # beyond 5 mm (task_node/reach.py) [m].
 REACH_DOUBT_M = 0.005
+# Another seen object lies on a pick's object where its centre is over that object's box grown
+# by RESTING_GROWN_M, no higher above its top than its own half extent plus RESTING_GAP_M
+# (grasp.resting_on): that pick is taken after one on an object nothing lies on [m].
+RESTING_GROWN_M = 0.01
+RESTING_GAP_M = 0.02
 # After a stir, the failed attempts of the objects this near the line it pushed along are
 # forgotten (the push moved them, or what they leaned on); the others stay where they failed,
 # and keep their counts. Forgetting every count, a soap bar the cup could not seal on where it
@@ -347,6 +353,8 @@ class BinTransferProgram:
         # picks left out because the cup could not carry the object held so (max_still_load_share)
         self.unholdable_picks: list[dict] = []
         self.out_of_reach_put_off = 0  # picks not asked for: out of reach (_beyond_reach_m)
+        # looks whose pick was put after one on an object that another lies on (_choose)
+        self.put_after_resting = 0
         self.same_unsealed_left = 0  # picks left out: the same as one that found no seal
         # approaches from over the target not taken: a later look saw their object moved
         self.approaches_moved = 0
@@ -1567,12 +1575,22 @@ class BinTransferProgram:
                     f"{name or 'unknown'}: out of the arm's reach at every approach tilt (its "
                     f"wrist {1000 * beyond_m:.0f} mm outside where the arm can put it)")
                 continue
-            if not attempts_by_object.deferred(pick_pose, name):
+            deferred = attempts_by_object.deferred(pick_pose, name)
+            bearing = seen is not None and bool(resting_on(
+                seen, detection.objects, RESTING_GROWN_M, RESTING_GAP_M))
+            if not deferred and not bearing:
+                if any(not c[0] for c in allowed):  # one before it bears another object
+                    self.put_after_resting += 1
                 return pick, seen
-            allowed.append((pick, seen))
-        if allowed:
-            return allowed[0]
-        return None
+            allowed.append((deferred, bearing, len(allowed), pick, seen))
+        if not allowed:
+            return None
+        # Not failed since an object last came out first; of those, one with nothing lying
+        # on it first: lifted, the others go up with it or fall where it lay.
+        chosen = min(allowed, key=lambda c: c[:3])
+        if chosen is not min(allowed, key=lambda c: (c[0], c[2])):
+            self.put_after_resting += 1
+        return chosen[3], chosen[4]
 
     def _unsealed(self, pick, at_contact_q, detection) -> str:
         """Where a cup that found no seal stood against its pick, for the report: stopped

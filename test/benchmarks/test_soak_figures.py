@@ -10,6 +10,7 @@ import pytest
 from benchmarks.bench_soak import (
     PAGE_KB,
     BenchError,
+    lost_during,
     memory_growth,
     process_tree_peak_rss_kb,
     process_tree_rss_kb,
@@ -131,3 +132,18 @@ def test_the_transfer_start_lags_are_summarized_over_every_run():
     assert summary["median"] == pytest.approx(0.06) and summary["max"] == pytest.approx(0.5)
     assert summary["p95"] == pytest.approx(0.5)  # 10.45th of 11: the largest
     assert lag_summary([{}]) == {}  # nothing said: nothing made up
+
+
+def test_objects_lost_are_counted_by_the_motion_that_was_running():
+    """Each time an object leaves the bins counts, by the motion then (an event on a motion's
+    end counts for it), "standing" between moves; coming back and going again counts twice."""
+    runs = [{"motion": [[10.0, 11.0, "lift"], [11.0, 12.5, "transfer"]],
+             "object_events": [[10.4, "object_3 cube", "in_source_bin", "lost"],
+                               [10.9, "object_2 jar", "in_source_bin", "held"],
+                               [11.0, "object_5 can", "in_source_bin", "lost"],
+                               [12.0, "object_5 can", "lost", "in_target_bin"],
+                               [13.0, "object_5 can", "in_target_bin", "lost"]]},
+            {"motion": [[1.0, 2.0, "lift"]],
+             "object_events": [[1.5, "object_1 tea_box", "held", "lost"]]}]
+    assert lost_during(runs) == {"lift": 3, "standing": 1}
+    assert lost_during([{"object_events": []}]) == {}

@@ -1766,3 +1766,76 @@ def test_while_descending_the_suction_goes_on_after_the_placement_choice_at_its_
     io.suction.clear()
     task._while_descending(None, lifts, [], "", until_s=3.4)
     assert io.suction == []  # on at the descend's start (by the caller): not again
+
+
+def test_objects_lying_on_a_box_are_found_over_its_top_and_not_beside_or_far_above_it():
+    """grasp.resting_on: a cube on a shoe box tilted 30 deg (its centre over the box's upper
+    face), a soap bar leaning on its edge (centre 5 mm past it) count; a cube beside it, one
+    under it and one 10 cm over its top (held up by something else) do not."""
+    from task_node.grasp import SeenObject, resting_on, top_z_over_m
+
+    def box(name, xyz, size_m, tilt_deg=0.0):
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.from_euler("x", tilt_deg, degrees=True).as_matrix()
+        pose[:3, 3] = xyz
+        return SeenObject(name, pose, np.array(size_m, dtype=float), False)
+
+    shoe = box("shoe_box", (0.40, 0.0, 0.10), (0.25, 0.15, 0.10), tilt_deg=30.0)
+    # its top over its centre: half its height over cos 30
+    assert abs(top_z_over_m(shoe, (0.40, 0.0)) - (0.10 + 0.05 / np.cos(np.radians(30)))) < 1e-9
+    assert top_z_over_m(shoe, (0.40, 0.30)) is None
+    top = top_z_over_m(shoe, (0.45, 0.02))
+    on_top = box("cube", (0.45, 0.02, top + 0.03), (0.05, 0.05, 0.05))
+    edge_y = 0.075 * np.cos(np.radians(30)) + 0.05 * np.sin(np.radians(30))  # its far edge
+    leaning_z = top_z_over_m(shoe, (0.40, -(edge_y + 0.005)), grown_m=0.01) + 0.02
+    leaning = box("soap_bar", (0.40, -(edge_y + 0.005), leaning_z), (0.09, 0.06, 0.035))
+    beside = box("cube", (0.40, 0.20, 0.05), (0.05, 0.05, 0.05))
+    under = box("cube", (0.30, 0.0, 0.02), (0.04, 0.04, 0.04))
+    high = box("cube", (0.35, 0.0, top_z_over_m(shoe, (0.35, 0.0)) + 0.125), (0.05,) * 3)
+    objects = [shoe, on_top, leaning, beside, under, high]
+    assert [o.name for o in resting_on(shoe, objects, 0.01, 0.02)] == ["cube", "soap_bar"]
+    assert resting_on(shoe, objects, 0.01, 0.02)[0] is on_top
+    assert resting_on(shoe, objects, 0.0, 0.02) == [on_top]  # the leaning one is past its edge
+    assert resting_on(on_top, objects, 0.01, 0.02) == []
+
+
+def test_a_pick_on_an_object_another_lies_on_is_taken_after_one_on_an_object_nothing_lies_on():
+    """Perception's order puts the shoe box first (its face is highest); a cube lies on it, so
+    the jar beside it is picked first and the put-off is counted. An object that failed since
+    the pile last changed still comes after: the cube-laden shoe box before a jar that just
+    failed; alone, the shoe box is picked."""
+    from task_node.grasp import SeenObject
+
+    class ChooseIo(HoldingIo):
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+    def face_at(x, z):
+        pose = np.eye(4)
+        pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        pose[:3, 3] = (x, 0.0, z)
+        return pose
+
+    def lying(name, x, size_m, bottom_z=0.0):
+        pose = np.eye(4)
+        pose[:3, 3] = (x, 0.0, bottom_z + size_m[2] / 2)
+        return SeenObject(name, pose, np.array(size_m, dtype=float), False)
+
+    shoe = lying("shoe_box", 0.40, (0.25, 0.15, 0.10))
+    cube = lying("cube", 0.47, (0.05, 0.05, 0.05), bottom_z=0.10)  # on the shoe box's end
+    jar = lying("jar", 0.65, (0.08, 0.08, 0.09))
+    shoe_face, jar_face = face_at(0.36, 0.10), face_at(0.65, 0.09)
+    detection = type("D", (), {"picks": [shoe_face, jar_face],
+                               "objects": [shoe, cube, jar]})()
+    task = BinTransferProgram(ChooseIo(), TaskSettings(max_attempts_per_object=3))
+    attempts = AttemptCounts()
+    assert task._choose(detection, attempts)[1].name == "jar"
+    assert task.put_after_resting == 1
+    detection.objects = [shoe, jar]  # the cube taken off: perception's order again
+    assert task._choose(detection, attempts)[1].name == "shoe_box"
+    assert task.put_after_resting == 1
+    detection.objects = [shoe, cube, jar]
+    attempts.add(jar_face, "jar")  # the jar found no seal
+    assert task._choose(detection, attempts)[1].name == "shoe_box"
+    detection.picks = [shoe_face]
+    assert task._choose(detection, AttemptCounts())[1].name == "shoe_box"
