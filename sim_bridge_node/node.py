@@ -48,7 +48,7 @@ from sim_bridge_node.bridge import SimBridge
 from sim_bridge_node.camera_faults import CameraFaults, CameraFaultSettings
 from sim_bridge_node.config import PARAMETERS, SimBridgeConfig
 from sim_bridge_node.ground_truth import location_counts
-from sim_bridge_node.suction import seal_miss_text
+from sim_bridge_node.suction import object_poses_text, seal_miss_text
 from sim_bridge_node.world_state import WorldStateError, load_state, save_state
 
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -425,6 +425,10 @@ class SimBridgeNode(Node):
         missed, suction.miss_log[:] = list(suction.miss_log), []
         for miss in missed:
             self.get_logger().info(seal_miss_text(miss, drops, suction.tool))
+        if missed:
+            self.get_logger().info(
+                "objects just after that (index name x y z qx qy qz qw, m): "
+                + object_poses_text(self.bridge.world.object_poses_world(), drops))
 
     def _say_lost(self, index: int, model_name: str, before: str) -> None:
         """Evaluation only: where an object fell out, and how fast, next to the tool."""

@@ -155,6 +155,17 @@ def seal_miss_text(miss: SealMiss, drops, tool: SuctionCupDescription) -> str:
         f"{miss.object_index} ({name}), {why}; the lip centre then at {where} m"
 
 
+def object_poses_text(poses_world, drops) -> str:
+    """Every object's pose, for the log line after a miss (evaluation: the pile rebuilt
+    offline, to see what perception saw): "i name x y z qx qy qz qw" [m], "; " between."""
+    parts = []
+    for index, (position, quaternion) in enumerate(poses_world):
+        name = drops[index].model_name if index < len(drops) else "?"
+        numbers = " ".join(f"{v:.4f}" for v in (*position, *quaternion))
+        parts.append(f"{index} {name} {numbers}")
+    return "; ".join(parts)
+
+
 class SuctionGripper:
     def __init__(self, world: SimWorld, tool: SuctionCupDescription, rng: np.random.Generator,
                  slip_probability: float = 0.0):

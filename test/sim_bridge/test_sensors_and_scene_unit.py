@@ -342,3 +342,16 @@ def test_a_hold_record_says_when_and_where_it_ended_and_what_the_object_touched(
         assert gripper.hold_log[-1].tool_xyz_world[2] > 0.2
     finally:
         world.client.disconnect()
+
+
+def test_the_object_poses_after_a_miss_name_each_object_with_its_pose():
+    from types import SimpleNamespace
+
+    from sim_bridge_node.suction import object_poses_text
+
+    poses = [(np.array([0.31, -0.33, 0.05]), np.array([0.0, 0.0, 0.0, 1.0])),
+             (np.array([0.4, -0.2, 0.1]), np.array([0.0, 0.7071068, 0.0, 0.7071068]))]
+    text = object_poses_text(poses, [SimpleNamespace(model_name="can")])
+    assert text == ("0 can 0.3100 -0.3300 0.0500 0.0000 0.0000 0.0000 1.0000; "
+                    "1 ? 0.4000 -0.2000 0.1000 0.0000 0.7071 0.0000 0.7071")
+    assert object_poses_text([], []) == ""
