@@ -346,9 +346,10 @@ def resting_on(seen: SeenObject, objects: list[SeenObject], grown_m: float,
     """The other seen objects lying on ``seen``: each whose centre is over the seen box (grown
     by ``grown_m``; a box leaning on it has its centre a little past its edge) and above its
     top there by no more than its own half extent plus ``gap_m``. Lifted, ``seen`` takes
-    them up with it or pulls their support away: in the 1000-pick soak at a171097, 11 of the
-    12 objects lost left the source bin while a shoe box, a cereal box or a jar under them
-    was lifted."""
+    them up with it or pulls their support away: in the 1000-pick soak at a171097, 10 of the
+    14 times an object left the bins it was during the lift of a shoe box, a cereal box or a
+    jar, and on the first looks of four of those scenes the lost object lay on the lifted one
+    by this test."""
     on = []
     for other in objects:
         if other is seen:

@@ -1531,7 +1531,8 @@ class BinTransferProgram:
     def _choose(self, detection, attempts_by_object):
         """Perception's best pick on an object that has not failed too often, with the object
         it is on; first one that has not failed since an object last came out of the bin
-        (task_node.attempts)."""
+        (task_node.attempts), and of those first one on an object no other seen object lies
+        on (grasp.resting_on; counted in ``put_after_resting`` where that changed the pick)."""
         allowed = []
         self.left_out_last_look = []
         # the objects of those left out for their failed attempts or put off as out of reach
