@@ -358,7 +358,7 @@ def resting_on(seen: SeenObject, objects: list[SeenObject], grown_m: float,
         top_z = top_z_over_m(seen, centre[:2], grown_m)
         if top_z is None or centre[2] <= top_z:
             continue
-        reach_m = 0.5 * float(np.abs(other.pose_world[2, :3]) @ other.size_m)
-        if centre[2] - reach_m <= top_z + gap_m:
+        lowest_z_m = 2 * centre[2] - top_z_m(other)  # its lowest corner
+        if lowest_z_m <= top_z + gap_m:
             on.append(other)
     return on

@@ -1579,11 +1579,9 @@ class BinTransferProgram:
             deferred = attempts_by_object.deferred(pick_pose, name)
             bearing = seen is not None and bool(resting_on(
                 seen, detection.objects, RESTING_GROWN_M, RESTING_GAP_M))
-            if not deferred and not bearing:
-                if any(not c[0] for c in allowed):  # one before it bears another object
-                    self.put_after_resting += 1
-                return pick, seen
             allowed.append((deferred, bearing, len(allowed), pick, seen))
+            if not deferred and not bearing:
+                break  # none after it comes first
         if not allowed:
             return None
         # Not failed since an object last came out first; of those, one with nothing lying
