@@ -203,6 +203,7 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "picks_put_off_out_of_reach": sum(r.get("out_of_reach_put_off", 0) for r in runs),
         # looks whose pick was put after one on an object another lies on (not attempts)
         "picks_put_after_resting": sum(r.get("put_after_resting", 0) for r in runs),
+        "picks_put_off_under_resting": sum(r.get("under_resting_put_off", 0) for r in runs),
         # picks left out as the same that found no seal on the object (per look, not attempts)
         "picks_left_out_same_unsealed": sum(r.get("same_unsealed_left", 0) for r in runs),
         # approaches from over the target not taken: a later look saw their object moved (the

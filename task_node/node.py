@@ -1045,6 +1045,7 @@ class TaskNode(Node):
             "unholdable_picks": list(program.unholdable_picks),
             "out_of_reach_put_off": program.out_of_reach_put_off,
             "put_after_resting": program.put_after_resting,
+            "under_resting_put_off": program.under_resting_put_off,
             "same_unsealed_left": program.same_unsealed_left,
             "approaches_moved": program.approaches_moved,
             "end_s": self.now_s(),

@@ -94,6 +94,8 @@ RESTING_GAP_M = 0.02
 # and keep their counts. Forgetting every count, a soap bar the cup could not seal on where it
 # lay was tried again after each stir, 12 times (seed 1036 of the soak at d5661b1) [m].
 STIR_MOVES_WITHIN_M = 0.10
+STIR_ENTRY_ABOVE_M = 0.15  # a push starts and ends this far above its height, where it plans [m]
+STIR_SIDE_INWARD_M = 0.015  # a push along a wall runs this much nearer the bin's centre [m]
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 # In a collision reason: the tool's extrusion, or its cup (cell_core.robot_model's link names)
 EXTRUSION_MARK, CUP_MARK = EXTRUSION_LINK_SUFFIX, CUP_LINK_SUFFIX
@@ -355,6 +357,8 @@ class BinTransferProgram:
         self.out_of_reach_put_off = 0  # picks not asked for: out of reach (_beyond_reach_m)
         # looks whose pick was put after one on an object that another lies on (_choose)
         self.put_after_resting = 0
+        # looks whose every pick had another object lying on it: put off for a stir (_choose)
+        self.under_resting_put_off = 0
         self.same_unsealed_left = 0  # picks left out: the same as one that found no seal
         # approaches from over the target not taken: a later look saw their object moved
         self.approaches_moved = 0
@@ -1034,14 +1038,26 @@ class BinTransferProgram:
         long, short = settings.stir_half_length_m, 0.4 * settings.stir_half_length_m
         plan = None
         # Against a wall there is no room to start behind the object, or to end past it:
-        # each way, the long push, then ones cut short at the start or the end.
-        for direction, (back, ahead) in itertools.product(
-                (toward, -toward), ((long, long), (short, long), (long, short), (short, short))):
+        # each way, the long push, then ones cut short at the start or the end; then along
+        # the wall either way, on a line STIR_SIDE_INWARD_M nearer the centre (a soap bar by
+        # the far wall, on a can, had no push toward the centre or away that planned: seed
+        # 1063). Each from just above the pile where that plans, else from the height of
+        # above_source: from there the arm could not reach down over the far side of the bin
+        # (seed 1067: the three pushes at a can by the far wall refused, out of reach, so it
+        # was left in the bin; from 0.15 m above the push, the first ran and the can came out).
+        side = np.array([-toward[1], toward[0]])
+        lines = [(direction, target_xy, lengths) for direction in (toward, -toward)
+                 for lengths in ((long, long), (short, long), (long, short), (short, short))]
+        lines += [(direction, target_xy + STIR_SIDE_INWARD_M * toward, (short, long))
+                  for direction in (side, -side)]
+        entries_z = (min(over[2, 3], push_z + STIR_ENTRY_ABOVE_M), over[2, 3])
+        for (direction, through_xy, (back, ahead)), entry_z in itertools.product(
+                lines, entries_z):
             points = []
-            for xy, z in ((target_xy - back * direction, over[2, 3]),
-                          (target_xy - back * direction, push_z),
-                          (target_xy + ahead * direction, push_z),
-                          (target_xy + ahead * direction, over[2, 3])):
+            for xy, z in ((through_xy - back * direction, entry_z),
+                          (through_xy - back * direction, push_z),
+                          (through_xy + ahead * direction, push_z),
+                          (through_xy + ahead * direction, entry_z)):
                 pose = over.copy()
                 pose[:2, 3], pose[2, 3] = xy, z
                 points.append(pose)
@@ -1587,6 +1603,20 @@ class BinTransferProgram:
         # Not failed since an object last came out first; of those, one with nothing lying
         # on it first: lifted, the others go up with it or fall where it lay.
         chosen = min(allowed, key=lambda c: c[:3])
+        seen = chosen[4]
+        if all(c[1] for c in allowed) and len(self.stir_records) < self.settings.max_stirs:
+            # Every pick left has something lying on its object (so what lies on top has no
+            # pick that could come first): none is asked for while a stir is left (the look
+            # finds nothing pickable, and the stir pushes what lies on the first). Taken, the
+            # cup met the one on top, or the object under it rolled: seeds 1036 (a jar leaning
+            # on a lying can) and 1063 (a soap bar on its side on a lying can) found no seal on
+            # the can in every 1000-pick soak, each as the scene's last pick but one.
+            self.under_resting_put_off += 1
+            lying = resting_on(seen, detection.objects, RESTING_GROWN_M, RESTING_GAP_M)
+            self.stuck_last_look = lying
+            self.left_out_last_look.append(
+                f"{seen.name}: {', '.join(o.name for o in lying)} lying on it")
+            return None
         if chosen is not min(allowed, key=lambda c: (c[0], c[2])):
             self.put_after_resting += 1
         return chosen[3], chosen[4]

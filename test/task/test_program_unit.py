@@ -735,36 +735,40 @@ def test_each_stir_of_a_run_pushes_the_next_highest_object():
     assert [stir_target(objects, k).name for k in range(4)] == ["high", "middle", "low", "high"]
 
 
+class StirIo(FakeIo):
+    """Over the bin's centre; each push planned is recorded, and runs."""
+
+    def __init__(self, unplannable: tuple[str, ...] = ()):
+        super().__init__({"stir": ["ok"] * 2, "onto": ["ok"] * 2}, unplannable)
+        self.pushes = []
+
+    def named(self):
+        return {"above_source": np.zeros(7)}
+
+    def tool_pose(self, q):
+        pose = np.diag([1.0, -1.0, -1.0, 1.0])
+        pose[:3, 3] = (0.45, -0.35, 0.45)  # over the bin's centre
+        return pose
+
+    def current_q(self):
+        return np.zeros(7)
+
+    def plan_cartesian(self, start, poses, options):
+        self.pushes.append([np.asarray(p)[:3, 3] for p in poses])
+        return "stir"
+
+    def plan_joint(self, start, goal, options):
+        return "onto"
+
+    def report_phase(self, phase, program):
+        pass
+
+
 def test_a_stir_pushes_an_object_the_look_left_out_before_the_highest():
     """Put off as out of the arm's reach or over its attempt limit, an object is the one the
-    stir moves, toward the bin's centre; the highest otherwise."""
+    stir moves, toward the bin's centre; the highest otherwise. A push starts and ends just
+    above the pile, not at the height of over the bin."""
     from task_node.grasp import SeenObject
-
-    class StirIo(FakeIo):
-        def __init__(self):
-            super().__init__({"stir": ["ok"] * 2, "onto": ["ok"] * 2})
-            self.pushes = []
-
-        def named(self):
-            return {"above_source": np.zeros(7)}
-
-        def tool_pose(self, q):
-            pose = np.diag([1.0, -1.0, -1.0, 1.0])
-            pose[:3, 3] = (0.45, -0.35, 0.45)  # over the bin's centre
-            return pose
-
-        def current_q(self):
-            return np.zeros(7)
-
-        def plan_cartesian(self, start, poses, options):
-            self.pushes.append([np.asarray(p)[:3, 3] for p in poses])
-            return "stir"
-
-        def plan_joint(self, start, goal, options):
-            return "onto"
-
-        def report_phase(self, phase, program):
-            pass
 
     def seen(name, x, z):
         pose = np.eye(4)
@@ -777,6 +781,8 @@ def test_a_stir_pushes_an_object_the_look_left_out_before_the_highest():
     task = BinTransferProgram(io, TaskSettings())
     task._stir(detection, np.zeros(7), 1)
     assert io.pushes[-1][1][0] > 0.55  # through the jar, from beyond it
+    # from 0.15 m above the push (2 cm under the jar's centre), not from over the bin (0.45 m)
+    assert [p[2] for p in io.pushes[-1]] == pytest.approx([0.25, 0.10, 0.10, 0.25])
     task = BinTransferProgram(io, TaskSettings())
     task.stuck_last_look = [low]  # put off as out of reach (or over its attempt limit)
     task._stir(detection, np.zeros(7), 1)
@@ -791,6 +797,33 @@ def test_a_stir_pushes_an_object_the_look_left_out_before_the_highest():
     task = BinTransferProgram(io, TaskSettings(max_attempts_per_object=3))
     assert task._choose(detection, attempts) is None
     assert task.stuck_last_look == [low]
+
+
+def test_a_stir_that_cannot_push_toward_the_centre_or_away_pushes_along_the_wall():
+    """An object by a wall: every push toward the bin's centre or away from it refused (no
+    room behind it, the wall past it), at either entry height; the next push runs along the
+    wall on a line 1.5 cm nearer the centre, from just above the pile."""
+    from task_node.grasp import SeenObject
+
+    class WallIo(StirIo):
+        def plan_cartesian(self, start, poses, options):
+            super().plan_cartesian(start, poses, options)
+            points = self.pushes[-1]
+            along_x = abs(points[2][0] - points[1][0]) > 1e-9
+            return "refused" if along_x else "stir"  # only a push along y plans
+
+    pose = np.eye(4)
+    pose[:3, 3] = (0.62, -0.35, 0.10)  # by the +x wall, on the centre's line
+    soap = SeenObject("soap_bar", pose, np.array([0.09, 0.06, 0.035]), False)
+    io = WallIo(unplannable=("refused",))
+    task = BinTransferProgram(io, TaskSettings())
+    swept = task._stir(type("D", (), {"objects": [soap], "picks": []})(), np.zeros(7), 1)
+    assert len(io.pushes) == 17  # 8 lines toward or away, each at two heights; then the side
+    start, down, end, up = io.pushes[-1]
+    assert start[0] == pytest.approx(0.62 - 0.015) == end[0]  # 1.5 cm in from the object
+    assert abs(end[1] - down[1]) == pytest.approx(0.032 + 0.08)
+    assert start[2] == pytest.approx(0.08 + 0.15) and down[2] == pytest.approx(0.08)
+    assert task.stir_records[-1].result == "stir" and swept is not None
 
 
 def test_a_pick_without_a_seal_says_where_the_cup_stopped_against_the_descends_end():
@@ -1803,7 +1836,7 @@ def test_a_pick_on_an_object_another_lies_on_is_taken_after_one_on_an_object_not
     """Perception's order puts the shoe box first (its face is highest); a cube lies on it, so
     the jar beside it is picked first and the put-off is counted. An object that failed since
     the pile last changed still comes after: the cube-laden shoe box before a jar that just
-    failed; alone, the shoe box is picked."""
+    failed; alone, it waits for a stir through the cube while one is left."""
     from task_node.grasp import SeenObject
 
     class ChooseIo(HoldingIo):
@@ -1838,4 +1871,11 @@ def test_a_pick_on_an_object_another_lies_on_is_taken_after_one_on_an_object_not
     attempts.add(jar_face, "jar")  # the jar found no seal
     assert task._choose(detection, attempts)[1].name == "shoe_box"
     detection.picks = [shoe_face]
+    # Alone (the cube has no pick of its own): not asked for while a stir is left, and the
+    # stir's target is the cube on it; with none left, the shoe box is picked.
+    assert task._choose(detection, AttemptCounts()) is None
+    assert task.stuck_last_look == [cube] and task.under_resting_put_off == 1
+    assert task.left_out_last_look == ["shoe_box: cube lying on it"]
+    task.stir_records = [PickRecord(k, result="stir") for k in range(task.settings.max_stirs)]
     assert task._choose(detection, AttemptCounts())[1].name == "shoe_box"
+    assert task.under_resting_put_off == 1
