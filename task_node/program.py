@@ -547,6 +547,26 @@ class BinTransferProgram:
                     raise
                 plan = None
 
+    def _back_out(self, pick, above_source, lift_options: str, pace: str,
+                  record: PickRecord):
+        """The lift where none straight up plans: out the way the descend came in, back along
+        the cup's axis to the pick's "pre" pose and from there to above_source's pose, with
+        the held body, else without it. Returns the plan and its path. A pick the planner
+        reached only with the approach shortened to 30 mm (``short_approach_m``) has its wrist
+        near the edge of its reach, and 80 mm straight up from there can lie beyond it: seed
+        1070's cereal box in the 1000-pick soak at 90fc2bf sealed, no lift planned, and the run
+        failed ("cannot lift out of the source bin")."""
+        io = self.io
+        path = [pick["pre"], io.tool_pose(above_source)]
+        plan = None
+        for options in (lift_options, f"start=planned{pace}"):
+            plan = self._wait_plan(io.plan_cartesian(io.current_q(), path, options), record,
+                                   "lift")
+            if not plan.failed:
+                record.add_note("lifted back along the descend")
+                break
+        return plan, path
+
     def _retreat(self, lift, lift_path, above_source, record: PickRecord) -> None:
         """Out of the bin without a seal, along the lift (the suction is off), and onto
         above_source, which the next descend is planned from. Like the lift, a retreat the
@@ -819,6 +839,9 @@ class BinTransferProgram:
                 lift_path = [pick["up"], io.tool_pose(above_source)]
                 lift = self._wait_plan(io.plan_cartesian(
                     io.current_q(), lift_path, f"start=planned{pace}"), record, "lift")
+            if lift.failed:  # none straight up: back out the way the descend came in
+                raise_m = record.lift_raise_m = 0.0
+                lift, lift_path = self._back_out(pick, above_source, lift_options, pace, record)
             if not sealed:
                 self._enter(Phase.RETREAT, record)
                 io.set_suction(False)

@@ -1487,6 +1487,37 @@ def test_a_lift_refused_with_the_held_body_is_asked_for_without_it_while_the_arm
     assert io.asked == [] and io.time_s == pytest.approx(0.6)
 
 
+def test_a_sealed_object_with_no_lift_straight_up_is_backed_out_along_the_descend():
+    """No lift straight up planned (its end beyond the arm's reach after a short approach):
+    the lift backs out along the cup's axis to the pick's pre pose and on to above the source
+    bin, with the held body, else without it; refused both ways, the plan is the refusal."""
+    class BackIo(StirIo):
+        def __init__(self, refused_options):
+            super().__init__(unplannable=("refused",))
+            self.refused_options, self.asked = refused_options, []
+
+        def plan_cartesian(self, start, poses, options):
+            self.asked.append(options)
+            super().plan_cartesian(start, poses, options)
+            return "refused" if options in self.refused_options else "back"
+
+    pre = np.diag([1.0, -1.0, -1.0, 1.0])
+    pre[:3, 3] = (0.30, -0.45, 0.16)  # 30 mm back from the contact along the cup's axis
+    pick = {"pre": pre}
+    held, bare = "held=box:0.1,0.1,0.1,0.0;start=planned", "start=planned;speed=0.80"
+    for refused, name, options_asked in (((), "back", [held]),
+                                         ((held,), "back", [held, bare]),
+                                         ((held, bare), "refused", [held, bare])):
+        io = BackIo(refused)
+        record = PickRecord(1)
+        plan, path = program(io)._back_out(pick, np.zeros(7), held, ";speed=0.80", record)
+        assert plan.name == name and io.asked == options_asked
+        np.testing.assert_allclose(path[0], pre)
+        np.testing.assert_allclose(path[1][:3, 3], (0.45, -0.35, 0.45))  # above_source
+        np.testing.assert_allclose(io.pushes[-1], [pre[:3, 3], (0.45, -0.35, 0.45)])
+        assert (record.note == "lifted back along the descend") == (name == "back")
+
+
 def test_a_lowering_whose_line_from_the_slot_meets_the_pile_goes_over_the_spot_first():
     from cell_core.height_grid import HeightGrid
     from task_node.placement import PlaceChoice
