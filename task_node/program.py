@@ -1571,7 +1571,9 @@ class BinTransferProgram:
         """Perception's best pick on an object that has not failed too often, with the object
         it is on; first one that has not failed since an object last came out of the bin
         (task_node.attempts), and of those first one on an object no other seen object lies
-        on (grasp.resting_on; counted in ``put_after_resting`` where that changed the pick)."""
+        on (grasp.resting_on; counted in ``put_after_resting`` where that changed the pick).
+        None where nothing is left, or, while a stir is left, where every pick's object has
+        another lying on it (``under_resting_put_off``; the stir's targets are those)."""
         allowed = []
         self.left_out_last_look = []
         # the objects of those left out for their failed attempts or put off as out of reach
@@ -1616,9 +1618,10 @@ class BinTransferProgram:
                     f"wrist {1000 * beyond_m:.0f} mm outside where the arm can put it)")
                 continue
             deferred = attempts_by_object.deferred(pick_pose, name)
-            bearing = seen is not None and bool(resting_on(
-                seen, detection.objects, RESTING_GROWN_M, RESTING_GAP_M))
-            allowed.append((deferred, bearing, len(allowed), pick, seen))
+            lying = [] if seen is None else resting_on(
+                seen, detection.objects, RESTING_GROWN_M, RESTING_GAP_M)
+            bearing = bool(lying)
+            allowed.append((deferred, bearing, len(allowed), pick, seen, lying))
             if not deferred and not bearing:
                 break  # none after it comes first
         if not allowed:
@@ -1626,7 +1629,7 @@ class BinTransferProgram:
         # Not failed since an object last came out first; of those, one with nothing lying
         # on it first: lifted, the others go up with it or fall where it lay.
         chosen = min(allowed, key=lambda c: c[:3])
-        seen = chosen[4]
+        seen, lying = chosen[4], chosen[5]
         if all(c[1] for c in allowed) and len(self.stir_records) < self.settings.max_stirs:
             # Every pick left has something lying on its object (so what lies on top has no
             # pick that could come first): none is asked for while a stir is left (the look
@@ -1635,14 +1638,13 @@ class BinTransferProgram:
             # on a lying can) and 1063 (a soap bar on its side on a lying can) found no seal on
             # the can in every 1000-pick soak, each as the scene's last pick but one.
             self.under_resting_put_off += 1
-            lying = resting_on(seen, detection.objects, RESTING_GROWN_M, RESTING_GAP_M)
             self.stuck_last_look = lying
             self.left_out_last_look.append(
                 f"{seen.name}: {', '.join(o.name for o in lying)} lying on it")
             return None
         if chosen is not min(allowed, key=lambda c: (c[0], c[2])):
             self.put_after_resting += 1
-        return chosen[3], chosen[4]
+        return chosen[3], seen
 
     def _unsealed(self, pick, at_contact_q, detection) -> str:
         """Where a cup that found no seal stood against its pick, for the report: stopped
