@@ -209,6 +209,7 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
     result["start_lags_s"] = report.get("start_lags_s", [])
     result["unholdable_picks"] = report.get("unholdable_picks", [])
     result["out_of_reach_put_off"] = report.get("out_of_reach_put_off", 0)
+    result["against_wall_put_off"] = report.get("against_wall_put_off", 0)
     result["put_after_resting"] = report.get("put_after_resting", 0)
     result["under_resting_put_off"] = report.get("under_resting_put_off", 0)
     result["same_unsealed_left"] = report.get("same_unsealed_left", 0)

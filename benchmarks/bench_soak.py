@@ -201,6 +201,7 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         # picks the task put off as out of the arm's reach (task_node/reach.py), per look: an
         # object seen in three looks counts three times (not attempts)
         "picks_put_off_out_of_reach": sum(r.get("out_of_reach_put_off", 0) for r in runs),
+        "picks_put_off_against_wall": sum(r.get("against_wall_put_off", 0) for r in runs),
         # looks whose pick was put after one on an object another lies on (not attempts)
         "picks_put_after_resting": sum(r.get("put_after_resting", 0) for r in runs),
         "picks_put_off_under_resting": sum(r.get("under_resting_put_off", 0) for r in runs),

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import pybullet
 
-from cell_core.description import ArmDescription, BinPose, TableDescription
+from cell_core.description import ArmDescription, BinPose, TableDescription, bin_box_shapes
 from cell_core.robot_model import tool_link_names, write_arm_with_tool_urdf
 
 BIN_RGBA = (0.35, 0.45, 0.55, 1.0)
@@ -41,19 +41,6 @@ def link_index_by_name(client, body_id: int) -> dict:
         names[info[12].decode()] = index
         names.setdefault("joint:" + info[1].decode(), index)
     return names
-
-
-def bin_box_shapes(bin_pose: BinPose, wall_thickness_m: float, floor_thickness_m: float):
-    """Floor and four walls of a bin as (half_extents, centre_in_bin) pairs (bin frame)."""
-    length, width, height = bin_pose.inner_size_m
-    t, f = wall_thickness_m, floor_thickness_m
-    return [
-        ((length / 2 + t, width / 2 + t, f / 2), (0.0, 0.0, f / 2)),
-        ((t / 2, width / 2 + t, height / 2), (length / 2 + t / 2, 0.0, f + height / 2)),
-        ((t / 2, width / 2 + t, height / 2), (-length / 2 - t / 2, 0.0, f + height / 2)),
-        ((length / 2, t / 2, height / 2), (0.0, width / 2 + t / 2, f + height / 2)),
-        ((length / 2, t / 2, height / 2), (0.0, -width / 2 - t / 2, f + height / 2)),
-    ]
 
 
 def create_bin(client, bin_pose: BinPose, wall_thickness_m: float, floor_thickness_m: float,

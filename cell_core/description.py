@@ -80,6 +80,19 @@ class BinPose:
         return half - np.abs(self.in_bin(point_world)[:2])
 
 
+def bin_box_shapes(bin_pose: BinPose, wall_thickness_m: float, floor_thickness_m: float):
+    """Floor and four walls of a bin as (half_extents, centre_in_bin) pairs (bin frame)."""
+    length, width, height = bin_pose.inner_size_m
+    t, f = wall_thickness_m, floor_thickness_m
+    return [
+        ((length / 2 + t, width / 2 + t, f / 2), (0.0, 0.0, f / 2)),
+        ((t / 2, width / 2 + t, height / 2), (length / 2 + t / 2, 0.0, f + height / 2)),
+        ((t / 2, width / 2 + t, height / 2), (-length / 2 - t / 2, 0.0, f + height / 2)),
+        ((length / 2, t / 2, height / 2), (0.0, width / 2 + t / 2, f + height / 2)),
+        ((length / 2, t / 2, height / 2), (0.0, -width / 2 - t / 2, f + height / 2)),
+    ]
+
+
 @dataclass(frozen=True)
 class BinDescription:
     name: str

@@ -106,6 +106,20 @@ EXTRUSION_LINK_SUFFIX = "_tool_extrusion"
 CUP_LINK_SUFFIX = "_suction_cup"
 
 
+def rigid_cup_length_m(tool) -> float:
+    """The cup's rigid collision length from its top: it ends ``compliance_m`` above the lip,
+    where the bellows gives way [m]."""
+    return max(tool.cup_height_m - tool.compliance_m, 0.002)
+
+
+def tool_collision_cylinders(tool) -> tuple[tuple[float, float, float], ...]:
+    """The tool's collision shapes as the URDF below builds them: (radius, nearest, farthest)
+    per cylinder on the tool's axis, the distances back from the cup's lip (the tool frame,
+    z out of the cup) [m]: the rigid part of the cup, then the extrusion up to the flange."""
+    return ((tool.cup_radius_m, tool.cup_height_m - rigid_cup_length_m(tool), tool.cup_height_m),
+            (tool.extrusion_radius_m, tool.cup_height_m, tool.flange_to_tool_m))
+
+
 def tool_link_names(arm: ArmDescription) -> dict[str, str]:
     return {
         "extrusion": f"{arm.name}{EXTRUSION_LINK_SUFFIX}",
@@ -122,8 +136,7 @@ def arm_with_tool_urdf(arm: ArmDescription) -> str:
         text = stream.read()
     mesh_dir = os.path.dirname(os.path.abspath(arm.urdf_path))
     text = text.replace('filename="meshes/', f'filename="{mesh_dir}/meshes/')
-    # The cup's rigid collision ends `compliance_m` above the lip: the bellows gives way there.
-    rigid_cup_m = max(tool.cup_height_m - tool.compliance_m, 0.002)
+    rigid_cup_m = rigid_cup_length_m(tool)
     tool_xml = "".join([
         _fixed_joint(f"{arm.name}_tool_mount_joint", arm.flange_link, names["extrusion"],
                      arm.tool_mount.translation_m, arm.tool_mount.rotation_rpy_rad),

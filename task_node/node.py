@@ -52,6 +52,7 @@ from cell_core.numpy_to_msg import (
     seconds_to_time,
 )
 from cell_core.parameters import ParameterSpec, accept_updates, read_parameters
+from cell_core.robot_model import tool_collision_cylinders
 from task_node.answering_peer import GONE, RETURNED, AnsweringPeer
 from task_node.camera_view import TOOL_MARGIN_M as TOOL_VIEW_MARGIN_M
 from task_node.camera_view import BinView, arm_spheres
@@ -59,6 +60,7 @@ from task_node.grasp import SeenObject
 from task_node.program import BinTransferProgram, ExecutionFailed, TaskFailed, TaskSettings
 from task_node.reach import ReachShapeError, WristReach
 from task_node.request_store import STORE_HORIZON_S, expired, stamp_s
+from task_node.wall_clearance import ToolWallClearance
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 # State topics: only the latest counts. A deep queue on a busy 2-core machine made the program
@@ -209,6 +211,12 @@ class TaskNode(Node):
         except ReachShapeError as error:
             self.wrist_reach = None
             self.get_logger().warning(f"every pick goes to the planner unchecked: {error}")
+        # picks whose tool would meet the source wall are put off (task_node/wall_clearance.py)
+        source = self.cell.bins["source"]
+        tool = self.arm.end_effector
+        self.walls = ToolWallClearance.of(tool_collision_cylinders(tool), source.wall_thickness_m,
+                                          source.floor_thickness_m) \
+            if getattr(tool, "kind", "") == "suction" else None
         target = self.cell.bins["target"]
         self.settings = TaskSettings(
             mode=values["mode"], time_limit_s=values["time_limit_s"],
@@ -306,7 +314,7 @@ class TaskNode(Node):
                 raise TaskFailed(f"run {self._runs} is still going ({self.program.phase.value})")
             self._runs += 1
             self._run_counts = (self._estop_presses, self.estop_interruptions)
-            self.program = BinTransferProgram(self, self.settings, self.wrist_reach)
+            self.program = BinTransferProgram(self, self.settings, self.wrist_reach, self.walls)
             self._thread = threading.Thread(target=self._run, name=f"task_run_{self._runs}",
                                             daemon=True)
             self._thread.start()
@@ -1044,6 +1052,7 @@ class TaskNode(Node):
             "stirs": [vars(r) for r in program.stir_records],
             "unholdable_picks": list(program.unholdable_picks),
             "out_of_reach_put_off": program.out_of_reach_put_off,
+            "against_wall_put_off": program.against_wall_put_off,
             "put_after_resting": program.put_after_resting,
             "under_resting_put_off": program.under_resting_put_off,
             "same_unsealed_left": program.same_unsealed_left,

@@ -69,6 +69,7 @@ from task_node.placement import (
     straight_down_from_z,
 )
 from task_node.reach import WristReach
+from task_node.wall_clearance import ToolWallClearance
 
 CONTACT_REPLAN_RAD = 0.008  # stopped this far from the planned contact: plan the lift again
 PASSES_WITHIN_M = 0.002  # a planned path passes a pose this near it [m]
@@ -219,6 +220,10 @@ class TaskSettings:
     # where the reliefs alone planned 20 (7 of them at 13 deg, where the seal is least sure)
     # and 5 not at all; with 30 mm after each relief too, 3 were left unplanned [m].
     short_approach_m: float = 0.03
+    # The planner's Cartesian padding (its cartesian_padding_m): a pick whose tool comes
+    # nearer the source bin's walls along its approach, at every pose _descend_again would
+    # ask for, is not asked for while a stir is left (task_node/wall_clearance.py) [m].
+    wall_padding_m: float = 0.003
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     max_attempts_per_object: int = 3
@@ -342,12 +347,17 @@ class PickRecord:
 
 
 class BinTransferProgram:
-    def __init__(self, io, settings: TaskSettings, reach: WristReach | None = None):
+    def __init__(self, io, settings: TaskSettings, reach: WristReach | None = None,
+                 walls: ToolWallClearance | None = None):
         self.io = io
         self.settings = settings
         # Where the arm can put its wrist (task_node/reach.py): a pick out of it at every
         # approach tilt is put off while a stir is left; None: every pick goes to the planner.
         self.reach = reach
+        # The tool's clearance to the source bin's walls (task_node/wall_clearance.py): a pick
+        # whose approach comes within the planner's padding of them at every pose the task
+        # would ask for is put off while a stir is left; None: the planner is asked.
+        self.walls = walls
         self.phase = Phase.STARTING
         self.picks: list[PickRecord] = []
         self.transferred = 0
@@ -355,6 +365,8 @@ class BinTransferProgram:
         # picks left out because the cup could not carry the object held so (max_still_load_share)
         self.unholdable_picks: list[dict] = []
         self.out_of_reach_put_off = 0  # picks not asked for: out of reach (_beyond_reach_m)
+        # picks not asked for: the tool against the source wall (_wall_clearance_m)
+        self.against_wall_put_off = 0
         # looks whose pick was put after one on an object that another lies on (_choose)
         self.put_after_resting = 0
         # looks whose every pick had another object lying on it: put off for a stir (_choose)
@@ -1617,6 +1629,19 @@ class BinTransferProgram:
                     f"{name or 'unknown'}: out of the arm's reach at every approach tilt (its "
                     f"wrist {1000 * beyond_m:.0f} mm outside where the arm can put it)")
                 continue
+            clearance_m = self._wall_clearance_m(pick, seen)
+            if clearance_m < self.settings.wall_padding_m and \
+                    len(self.stir_records) < self.settings.max_stirs:
+                # Not asked for, as out of reach above: the planner would refuse it against
+                # the wall, a failed attempt. Another object out, or a stir, moves it first.
+                self.against_wall_put_off += 1
+                if seen is not None:
+                    self.stuck_last_look.append(seen)
+                self.left_out_last_look.append(
+                    f"{name or 'unknown'}: the tool within {1000 * clearance_m:.1f} mm of the "
+                    f"source bin's wall at every approach (the planner keeps "
+                    f"{1000 * self.settings.wall_padding_m:.0f})")
+                continue
             deferred = attempts_by_object.deferred(pick_pose, name)
             lying = [] if seen is None else resting_on(
                 seen, detection.objects, RESTING_GROWN_M, RESTING_GAP_M)
@@ -1824,15 +1849,9 @@ class BinTransferProgram:
             return descend, pick
         shifted, pick_seen = "", pick["seen"]
         if SOURCE_WALL_MARK in descend.reason and seen is not None:
-            moved_pose, shift_m = shifted_from_walls(
-                pick["pose"], seen, self.io.bin_pose("source"), settings.wall_shift_within_m,
-                settings.cup_radius_m, settings.wall_shift_margin_m, settings.wall_shift_max_m)
-            moved = self._pick_poses(moved_pose, seen_world=pick_seen) \
-                if shift_m >= WALL_SHIFT_MIN_M else None
-            # off centre, the peel grows: not where the cup could not hold it still there
-            if moved is not None and self._holds_still(self._still_load_n(seen,
-                                                                          moved["contact"])):
-                shifted, pick = f"wall shift {1000 * shift_m:.0f} mm", moved
+            moved = self._wall_shifted(pick, seen)
+            if moved is not None:
+                shifted, pick = f"wall shift {1000 * moved[1]:.0f} mm", moved[0]
                 descend = self._wait_plan(self._request_descend(above_source, pick), record,
                                           "descend")
                 if not descend.failed:
@@ -1859,6 +1878,47 @@ class BinTransferProgram:
                 if shortened is not None:
                     return shortened
         return descend, pick
+
+    def _wall_shifted(self, pick, seen):
+        """``pick`` moved along its face away from the source bin's walls
+        (grasp.shifted_from_walls), and how far [m]; None where it moved less than
+        WALL_SHIFT_MIN_M, or where the cup could not hold the object still there (off centre,
+        the peel grows)."""
+        settings = self.settings
+        moved_pose, shift_m = shifted_from_walls(
+            pick["pose"], seen, self.io.bin_pose("source"), settings.wall_shift_within_m,
+            settings.cup_radius_m, settings.wall_shift_margin_m, settings.wall_shift_max_m)
+        if shift_m < WALL_SHIFT_MIN_M:
+            return None
+        moved = self._pick_poses(moved_pose, seen_world=pick["seen"])
+        if not self._holds_still(self._still_load_n(seen, moved["contact"])):
+            return None
+        return moved, shift_m
+
+    def _wall_clearance_m(self, usual, seen) -> float:
+        """The most the tool clears the source bin's walls by (``walls``), over the approach of
+        each pose the task would ask for after a refusal against them (``_descend_again``):
+        ``usual`` (the pick's poses at the usual relief), moved off the walls, and at each of
+        ``reach_tilt_reliefs_deg`` [m]; infinite where no walls are known."""
+        if self.walls is None:
+            return math.inf
+        bin_pose = self.io.bin_pose("source")
+        candidates, base = [usual], usual
+        moved = self._wall_shifted(usual, seen) if seen is not None else None
+        if moved is not None:
+            candidates.append(moved[0])
+            base = moved[0]
+        before = self._pick_poses(base["pose"])
+        for relief_deg in self.settings.reach_tilt_reliefs_deg:
+            if relief_deg <= self.settings.approach_tilt_relief_deg:
+                continue
+            relieved = self._pick_poses(base["pose"], relief_deg=relief_deg)
+            if np.allclose(relieved["contact"], before["contact"], atol=1e-6):
+                break
+            candidates.append(relieved)
+            before = relieved
+        return max(self.walls.along_approach_m(c["pre"], c["contact"], bin_pose)
+                   for c in candidates)
 
     def _shorter_approach(self, pick, above_source, record, relief_deg: float | None = None,
                           before: str = ""):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cell_core.cell_bodies import bin_box_shapes
+from cell_core.description import bin_box_shapes
 from cell_core.poses import matrix_from_xyz_rpy
 
 LIGHT = np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])

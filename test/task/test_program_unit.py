@@ -1171,6 +1171,65 @@ def test_a_pick_out_of_the_arms_reach_at_every_tilt_is_put_off_until_no_stir_is_
     assert BinTransferProgram(ChooseIo(), settings)._choose(detection, AttemptCounts())
 
 
+def test_a_pick_whose_tool_meets_the_source_wall_at_every_approach_is_put_off():
+    """A soap bar on its side against the wall (its 35 mm face's centre 17.5 mm from it): the
+    18 mm extrusion reaches into the wall upright, and leaning 12 deg away it comes within 2.2
+    mm of it (the planner keeps 3); the face has no room to move the pick off it, and a level
+    face has no relief to try. It is not asked for (the
+    planner would refuse it, a failed attempt) while a stir is left; the same soap bar out in
+    the bin is chosen; without the tool's shape every pick goes to the planner."""
+    from cell_core.description import BinPose, load_cell_description
+    from cell_core.robot_model import tool_collision_cylinders
+    from task_node.grasp import SeenObject
+    from task_node.wall_clearance import ToolWallClearance
+
+    source = BinPose((0.5, 0.0), 0.0, (0.44, 0.32, 0.16))
+
+    class ChooseIo(HoldingIo):
+        def named(self):
+            return {"above_source": np.zeros(7)}
+
+        def bin_pose(self, name):
+            return source
+
+    def soap_on_its_side(y):
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.from_euler("x", 90.0, degrees=True).as_matrix()
+        pose[:3, 3] = (0.5, y, 0.04)
+        face = np.eye(4)
+        face[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        face[:3, 3] = (0.5, y, 0.07)
+        return face, SeenObject("soap_bar", pose, np.array((0.09, 0.06, 0.035)), False)
+
+    cell = load_cell_description()
+    walls = ToolWallClearance.of(tool_collision_cylinders(cell.arm.end_effector), 0.01, 0.01)
+    against, soap = soap_on_its_side(0.16 - 0.0175)
+    clear, other = soap_on_its_side(0.0)
+    settings = TaskSettings(max_stirs=2)
+    task = BinTransferProgram(ChooseIo(), settings, walls=walls)
+    detection = type("D", (), {"picks": [against, clear], "objects": [soap, other]})()
+    pick, seen = task._choose(detection, AttemptCounts())
+    np.testing.assert_allclose(pick["pose"], clear)
+    assert task.against_wall_put_off == 1 and task.stuck_last_look == [soap]
+    [why] = task.left_out_last_look
+    assert why.startswith("soap_bar: the tool within") and "the planner keeps 3)" in why
+    assert task._wall_clearance_m(task._pick_poses(against), soap) == pytest.approx(0.0022,
+                                                                                 abs=3e-4)
+    assert task._wall_clearance_m(task._pick_poses(clear), other) > 0.05  # the floor 63 mm
+    detection.picks, detection.objects = [against], [soap]
+    assert task._choose(detection, AttemptCounts()) is None  # nothing pickable: a stir next
+    task.stir_records = [PickRecord(1, result="stir"), PickRecord(2, result="stir")]
+    pick, _ = task._choose(detection, AttemptCounts())  # no stir left: the planner decides
+    np.testing.assert_allclose(pick["pose"], against)
+    # 10 mm farther from the wall, the extrusion clears it by more than the padding.
+    farther, soap = soap_on_its_side(0.16 - 0.0285)
+    detection.picks, detection.objects = [farther], [soap]
+    assert BinTransferProgram(ChooseIo(), settings, walls=walls)._choose(
+        detection, AttemptCounts()) is not None
+    detection.picks, detection.objects = [against], [soap_on_its_side(0.16 - 0.0175)[1]]
+    assert BinTransferProgram(ChooseIo(), settings)._choose(detection, AttemptCounts())
+
+
 class PickRecordStub:
     def __init__(self):
         self.waits = []
