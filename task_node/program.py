@@ -1896,17 +1896,31 @@ class BinTransferProgram:
         return moved, shift_m
 
     def _wall_clearance_m(self, usual, seen) -> float:
-        """The most the tool clears the source bin's walls by (``walls``), over the approach of
-        each pose the task would ask for after a refusal against them (``_descend_again``):
+        """How far the tool clears the source bin's walls (``walls``) over the approach of the
+        poses the task would ask for after a refusal against them (``_descend_again``):
         ``usual`` (the pick's poses at the usual relief), moved off the walls, and at each of
-        ``reach_tilt_reliefs_deg`` [m]; infinite where no walls are known."""
+        ``reach_tilt_reliefs_deg``, in that order. The first that clears them by
+        ``wall_padding_m`` or more ends the search (its clearance is returned), else the most
+        of them [m]; infinite where no walls are known."""
         if self.walls is None:
             return math.inf
         bin_pose = self.io.bin_pose("source")
-        candidates, base = [usual], usual
+        best_m = -math.inf
+        for poses in self._wall_retry_poses(usual, seen):
+            best_m = max(best_m, self.walls.along_approach_m(poses["pre"], poses["contact"],
+                                                             bin_pose))
+            if best_m >= self.settings.wall_padding_m:
+                break
+        return best_m
+
+    def _wall_retry_poses(self, usual, seen):
+        """The poses ``_descend_again`` asks for, one by one, after a descend refused against
+        the source bin's wall: ``usual``, moved off the walls, then each reach relief."""
+        yield usual
+        base = usual
         moved = self._wall_shifted(usual, seen) if seen is not None else None
         if moved is not None:
-            candidates.append(moved[0])
+            yield moved[0]
             base = moved[0]
         before = self._pick_poses(base["pose"])
         for relief_deg in self.settings.reach_tilt_reliefs_deg:
@@ -1914,11 +1928,9 @@ class BinTransferProgram:
                 continue
             relieved = self._pick_poses(base["pose"], relief_deg=relief_deg)
             if np.allclose(relieved["contact"], before["contact"], atol=1e-6):
-                break
-            candidates.append(relieved)
+                return  # the face is level at the relief before: no more changes it
+            yield relieved
             before = relieved
-        return max(self.walls.along_approach_m(c["pre"], c["contact"], bin_pose)
-                   for c in candidates)
 
     def _shorter_approach(self, pick, above_source, record, relief_deg: float | None = None,
                           before: str = ""):
