@@ -1629,9 +1629,9 @@ class BinTransferProgram:
                     f"{name or 'unknown'}: out of the arm's reach at every approach tilt (its "
                     f"wrist {1000 * beyond_m:.0f} mm outside where the arm can put it)")
                 continue
-            clearance_m = self._wall_clearance_m(pick, seen)
-            if clearance_m < self.settings.wall_padding_m and \
-                    len(self.stir_records) < self.settings.max_stirs:
+            clearance_m = self._wall_clearance_m(pick, seen) \
+                if len(self.stir_records) < self.settings.max_stirs else math.inf
+            if clearance_m < self.settings.wall_padding_m:
                 # Not asked for, as out of reach above: the planner would refuse it against
                 # the wall, a failed attempt. Another object out, or a stir, moves it first.
                 self.against_wall_put_off += 1

@@ -29,8 +29,9 @@ APPROACH_STEP_M = 0.005  # between the poses checked along the approach [m]
 # asked about within a few mm (farther than this it is reported as infinite) [m]
 NEAR_ABOVE_TOP_M = 0.05
 # PyBullet builds a URDF cylinder as a convex hull with a collision margin: the planner's
-# distances from the tool to the bin are 0.6-1.0 mm less than the exact cylinder's (102 poses
-# by the walls, test/task/test_wall_clearance.py), so the tool counts this much larger [m]
+# distances from the tool to the bin were 0.6-1.0 mm less than the exact cylinder's at 102
+# poses by the walls (measured once against the planner's world; the test keeps the two
+# within 0.5 mm), so the tool counts this much larger [m]
 PLANNER_SHAPE_MARGIN_M = 0.001
 
 
