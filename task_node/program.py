@@ -559,6 +559,24 @@ class BinTransferProgram:
                     raise
                 plan = None
 
+    def _planned_again(self, plan, replan, label: str, record: PickRecord):
+        """``plan``, or where the planner refused it or did not answer it by its deadline, the
+        same move asked for again from where the arm rests (``replan()`` returns the key) up
+        to ``motion_retries`` times; ``TaskFailed`` after that. A return left unanswered ended
+        seed 1031's run in the 1000-pick soak at 9e4cc12 ("no return motion: waited 10.0 s
+        (sim) for plan"): perception answered no look for 15 s (wall), then the planner nothing
+        for 40 s while the arm held a jar over the target, and both answered again after."""
+        for _ in range(self.settings.motion_retries):
+            if not plan.failed:
+                return plan
+            record.add_note(f"{label} asked for again: {plan.reason}")
+            self.io.wait_rest(SETTLE_AFTER_CONTACT_S)
+            plan = self._wait_plan(replan(), record, label)
+        if plan.failed:
+            raise TaskFailed(f"no {label} motion: {plan.reason} "
+                             f"({self.settings.motion_retries + 1} times)")
+        return plan
+
     def _back_out(self, pick, above_source, lift_options: str, pace: str,
                   record: PickRecord):
         """The lift where none straight up plans: out the way the descend came in, back along
@@ -998,9 +1016,10 @@ class BinTransferProgram:
                     approach_from = slot
                     self._close(record)
                     continue
-            back = self._wait_plan(_asked(return_key), record, "return")
-            if back.failed:
-                raise TaskFailed(f"no return motion: {back.reason}")
+            back = self._planned_again(
+                self._wait_plan(_asked(return_key), record, "return"),
+                lambda: io.plan_joint(io.current_q(), above_source, "start=planned"),
+                "return", record)
             self._enter(Phase.RETURN, record)
             # The target camera looks once the arm is away: async, during the return;
             # sequential, after it, and the arm waits for the look.

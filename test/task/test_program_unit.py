@@ -232,6 +232,22 @@ def test_a_plan_that_cannot_be_made_is_a_task_failure():
     assert io.executed == []
 
 
+def test_a_plan_left_unanswered_is_asked_for_again_from_rest_and_the_failure_raised_after():
+    io = FakeIo({}, unplannable=("replan1",))
+    record = PickRecord(1)
+    plan = program(io)._planned_again(FakePlan("return", failed=True), io.replan, "return",
+                                      record)
+    assert plan.name == "replan2" and io.rests == 2 and "return asked for again" in record.note
+    io = FakeIo({}, unplannable=("replan1", "replan2"))
+    with pytest.raises(TaskFailed, match="no return motion: no path .3 times"):
+        program(io)._planned_again(FakePlan("return", failed=True), io.replan, "return",
+                                   PickRecord(1))
+    assert io.requests == 2
+    io = FakeIo({})
+    assert program(io)._planned_again(FakePlan("return"), io.replan, "return",
+                                      PickRecord(1)).name == "return" and io.requests == 0
+
+
 class PlanarIo(FakeIo):
     """Named configurations are tool positions (x, y); the tool points down, its x along x."""
 
