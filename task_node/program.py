@@ -562,10 +562,11 @@ class BinTransferProgram:
     def _planned_again(self, plan, replan, label: str, record: PickRecord):
         """``plan``, or where the planner refused it or did not answer it by its deadline, the
         same move asked for again from where the arm rests (``replan()`` returns the key) up
-        to ``motion_retries`` times; ``TaskFailed`` after that. A return left unanswered ended
-        seed 1031's run in the 1000-pick soak at 9e4cc12 ("no return motion: waited 10.0 s
-        (sim) for plan"): perception answered no look for 15 s (wall), then the planner nothing
-        for 40 s while the arm held a jar over the target, and both answered again after."""
+        to ``motion_retries`` times; ``TaskFailed`` after that. For the transfer and the
+        return, which nothing else can stand in for. A return left unanswered ended seed
+        1031's run in the 1000-pick soak at 9e4cc12 ("no return motion: waited 10.0 s (sim)
+        for plan"): perception answered no look for 15 s (wall), then the planner nothing for
+        40 s while the arm held a jar over the target, and both answered again after."""
         for _ in range(self.settings.motion_retries):
             if not plan.failed:
                 return plan
@@ -916,8 +917,9 @@ class BinTransferProgram:
                            record)
                 transfer = self._wait_plan(self._request_transfer(above_source, spot, named,
                                                                   pace), record, "transfer")
-            if transfer.failed:
-                raise TaskFailed(f"no transfer motion: {transfer.reason}")
+            transfer = self._planned_again(
+                transfer, lambda spot=spot, pace=pace: self._request_transfer(
+                    io.current_q(), spot, named, pace), "transfer", record)
             self._enter(Phase.TRANSFER, record)
             # Once the arm and what it holds are out of the source camera's view of the bin
             # (a held object still over it was seen as one more object there, and picked)
