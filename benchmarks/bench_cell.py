@@ -213,6 +213,8 @@ def run_scene(cell: CellClient, seed: int, mode: str, run_number: int, timeout_s
     result["put_after_resting"] = report.get("put_after_resting", 0)
     result["under_resting_put_off"] = report.get("under_resting_put_off", 0)
     result["same_unsealed_left"] = report.get("same_unsealed_left", 0)
+    result["seeks"] = report.get("seeks", 0)
+    result["sealed_by_seek"] = report.get("sealed_by_seek", 0)
     result["approaches_moved"] = report.get("approaches_moved", 0)
     return result
 

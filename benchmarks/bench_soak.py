@@ -207,6 +207,10 @@ def soak_figures(runs: list[dict], baseline_kb, final_kb, exited: list[str],
         "picks_put_off_under_resting": sum(r.get("under_resting_put_off", 0) for r in runs),
         # picks left out as the same that found no seal on the object (per look, not attempts)
         "picks_left_out_same_unsealed": sum(r.get("same_unsealed_left", 0) for r in runs),
+        # descends that ended without a seal and went on along the cup's axis, and those that
+        # sealed so (task_node/program.py, _seek; within their attempts, not more of them)
+        "descends_sought_on": sum(r.get("seeks", 0) for r in runs),
+        "sealed_by_seek": sum(r.get("sealed_by_seek", 0) for r in runs),
         # approaches from over the target not taken: a later look saw their object moved (the
         # arm went back over the source bin and looked again; not attempts)
         "approaches_not_taken_moved": sum(r.get("approaches_moved", 0) for r in runs),

@@ -232,6 +232,12 @@ class TaskNode(Node):
                                               TaskSettings.cup_holding_force_n)),
             cup_radius_m=float(getattr(self.arm.end_effector, "cup_radius_m",
                                        TaskSettings.cup_radius_m)),
+            tool_radius_m=max(float(getattr(self.arm.end_effector, name, 0.0)) for name in (
+                "extrusion_radius_m", "cup_radius_m")) or TaskSettings.tool_radius_m,
+            # a seek's step: the bellows' reach to a surface, and the usual press past it
+            seek_step_m=float(getattr(self.arm.end_effector, "compliance_m",
+                                      TaskSettings.seek_step_m - TaskSettings.press_m))
+            + TaskSettings.press_m,
             object_masses_kg=tuple((m.name, m.mass_kg) for m in self.cell.objects.values()))
         self.fatal_error = None
         self._condition = threading.Condition()
@@ -1056,6 +1062,8 @@ class TaskNode(Node):
             "put_after_resting": program.put_after_resting,
             "under_resting_put_off": program.under_resting_put_off,
             "same_unsealed_left": program.same_unsealed_left,
+            "seeks": program.seeks,
+            "sealed_by_seek": program.sealed_by_seek,
             "approaches_moved": program.approaches_moved,
             "end_s": self.now_s(),
             "estop_presses": self._estop_presses - self._run_counts[0],

@@ -97,6 +97,10 @@ RESTING_GAP_M = 0.02
 STIR_MOVES_WITHIN_M = 0.10
 STIR_ENTRY_ABOVE_M = 0.15  # a push starts and ends this far above its height, where it plans [m]
 STIR_SIDE_INWARD_M = 0.015  # a push along a wall runs this much nearer the bin's centre [m]
+# A push runs at least this far past the object's centre, else it is not asked for (push_inside)
+STIR_MIN_AHEAD_M = 0.02
+# ... and keeps this much more than the tool's radius and the planner's padding from the walls
+STIR_WALL_MARGIN_M = 0.004
 SETTLE_AFTER_CONTACT_S = 0.5  # longest wait for the arm to come to rest before replanning
 # In a collision reason: the tool's extrusion, or its cup (cell_core.robot_model's link names)
 EXTRUSION_MARK, CUP_MARK = EXTRUSION_LINK_SUFFIX, CUP_LINK_SUFFIX
@@ -127,6 +131,9 @@ VIEW_MARGIN_S = 0.05  # after the last sample in view: the arm lags its trajecto
 # A move into contact whose tool went less than this from where it stood was not run (the
 # driver refused its start); no such move starts closer than this to what it stops on [m].
 NOT_RUN_M = 0.003
+# A cup without a seal this near its descend's end goes on along its axis (_seek); a step
+# that ends farther than this from its goal met something [m]
+SEEK_AT_END_M = 0.002
 POSTURE_RAD = 0.003  # a move planned to end this close to a named configuration ends on it
 # (a lift along the line it came down ends within 0.0005 rad; the driver allows 0.01)
 PUT_BACK_SPEED = 0.3  # of the joint limits: lowering an object nobody measured into contact
@@ -166,6 +173,13 @@ class Phase(enum.Enum):
 
 class TaskFailed(CellError):
     pass
+
+
+class FailedPush(NamedTuple):
+    """A stir with no push to ask the planner for: why, as a refused plan says it."""
+
+    reason: str
+    failed: bool = True
 
 
 class ExecutionFailed(TaskFailed):
@@ -225,6 +239,18 @@ class TaskSettings:
     # ask for, is not asked for while a stir is left (task_node/wall_clearance.py) [m].
     wall_padding_m: float = 0.003
     grasp_wait_s: float = 0.3  # longest wait for the seal after contact [s]
+    tool_radius_m: float = 0.018  # the tool's widest radius about its axis (the extrusion) [m]
+    # A cup at the end of its descend without a seal goes on along its axis, seek_step_m at a
+    # time, at most seek_m in all, until it seals or something stops it: a guarded move, as a
+    # suction cell's pick ends on a real arm. Each step is the bellows' reach to a surface
+    # (compliance_m) and the press past it: a seal that forms in a step leaves the lip pressed
+    # as far as the usual descend does. In the four 1000-pick soaks before it, 7 of the 36
+    # suctions without a seal had no lip ray on an object, the face 9-63 mm farther on along
+    # the axis than the look had put it (seed 1075's jar, 42 mm, in every soak) [m].
+    seek_m: float = 0.06
+    seek_step_m: float = 0.012
+    seek_speed: float = 0.2  # of the joint limits: into an object of unknown height
+    seek_wait_s: float = 0.1  # longest wait for the seal after each step [s]
     release_wait_s: float = 0.5  # longest wait for the vacuum to drop [s]
     max_attempts_per_object: int = 3
     empty_detections_to_stop: int = 2
@@ -372,6 +398,8 @@ class BinTransferProgram:
         # looks whose every pick had another object lying on it: put off for a stir (_choose)
         self.under_resting_put_off = 0
         self.same_unsealed_left = 0  # picks left out: the same as one that found no seal
+        self.seeks = 0  # descends that ended without a seal and went on along the axis (_seek)
+        self.sealed_by_seek = 0  # ... and found the seal on the way
         # approaches from over the target not taken: a later look saw their object moved
         self.approaches_moved = 0
         self.stuck_last_look: list = []  # objects the last look left out (the stir's targets)
@@ -855,7 +883,12 @@ class BinTransferProgram:
                     above_source, spot, named, held, box[2], pace, footprint_m=footprint)
             self._enter(Phase.GRASP, record)
             sealed = io.wait_vacuum(True, settings.grasp_wait_s)
-            if not near:  # sequential: from where the cup stopped, once the grasp is decided
+            if not sealed:
+                sought_q = self._seek(pick, at_contact, record)
+                if sought_q is not None:  # the lifts planned from the descend's end are off
+                    at_contact, near = sought_q, []
+                    sealed = io.vacuum()
+            if not near:  # sequential, or sought on: from where the cup stopped, now
                 near = [(at_contact, io.plan_cartesian(at_contact, lift_path, lift_options),
                          True)]
             for _, key, _ in near:  # with the held body first, then without it
@@ -1058,6 +1091,25 @@ class BinTransferProgram:
         self._enter(Phase.DONE)
         return self.stop_reason
 
+    def _inside_source(self, lines: list) -> list:
+        """The stir's pushes (direction, through, (back, ahead)), each cut to keep the tool
+        (its widest radius, ``tool_radius_m``), the planner's padding and STIR_WALL_MARGIN_M
+        from the source bin's walls (push_inside); those left without a push dropped, the same
+        push once."""
+        clear_m = self.settings.tool_radius_m + self.settings.wall_padding_m + \
+            STIR_WALL_MARGIN_M
+        bin_pose = self.io.bin_pose("source")
+        inside = []
+        for direction, through_xy, lengths in lines:
+            cut = push_inside(through_xy, direction, *lengths, bin_pose, clear_m)
+            if cut is None:
+                continue
+            line = (direction, through_xy, cut)
+            if not any(np.allclose(line[0], other[0]) and np.allclose(line[1], other[1]) and
+                       np.allclose(line[2], other[2]) for other in inside):
+                inside.append(line)
+        return inside
+
     def _stir(self, detection, above_source, index: int):
         """Recovery when objects are seen but none can be picked (a box leaning on a wall past
         the seal's tilt, picks out of reach): a slow straight push through a seen object (of
@@ -1092,7 +1144,6 @@ class BinTransferProgram:
         toward = toward / np.linalg.norm(toward) if np.linalg.norm(toward) > 0.03 else \
             np.array([1.0, 0.0])
         long, short = settings.stir_half_length_m, 0.4 * settings.stir_half_length_m
-        plan = None
         # Against a wall there is no room to start behind the object, or to end past it:
         # each way, the long push, then ones cut short at the start or the end; then along
         # the wall either way, on a line STIR_SIDE_INWARD_M nearer the centre (a soap bar by
@@ -1101,12 +1152,15 @@ class BinTransferProgram:
         # above_source: from there the arm could not reach down over the far side of the bin
         # (seed 1067: the three pushes at a can by the far wall refused, out of reach, so it
         # was left in the bin; from 0.15 m above the push, the first ran and the can came out).
+        # Each cut to the bin's inside first (_inside_source).
         side = np.array([-toward[1], toward[0]])
         lines = [(direction, target_xy, lengths) for direction in (toward, -toward)
                  for lengths in ((long, long), (short, long), (long, short), (short, short))]
         lines += [(direction, target_xy + STIR_SIDE_INWARD_M * toward, (short, long))
                   for direction in (side, -side)]
+        lines = self._inside_source(lines)
         entries_z = (min(over[2, 3], push_z + STIR_ENTRY_ABOVE_M), over[2, 3])
+        plan = FailedPush("every push would meet a wall of the source bin")
         for (direction, through_xy, (back, ahead)), entry_z in itertools.product(
                 lines, entries_z):
             points = []
@@ -1692,6 +1746,49 @@ class BinTransferProgram:
             self.put_after_resting += 1
         return chosen[3], seen
 
+    def _seek(self, pick, at_contact_q, record: PickRecord) -> np.ndarray | None:
+        """A cup without a seal at the end of its descend (``at_contact_q`` within SEEK_AT_END_M
+        of the pick's pressed contact) moved on along its axis ``seek_step_m`` at a time, up to
+        ``seek_m`` beyond that contact, until the vacuum says it sealed, a step stops short
+        (the cup met something it does not seal on) or a step cannot be planned (the bin's
+        floor, a joint limit) or run. Returns where the arm then rests, or None where it did
+        not move on. The suction stays on throughout; the pick's note says how it went."""
+        settings, io = self.settings, self.io
+        contact = pick["contact"]
+        at_world = io.tool_pose(at_contact_q)
+        if settings.seek_m <= 0.0 or settings.seek_step_m <= 0.0 or \
+                float(np.linalg.norm(contact[:3, 3] - at_world[:3, 3])) > SEEK_AT_END_M:
+            return None
+        self.seeks += 1
+        steps = max(1, round(settings.seek_m / settings.seek_step_m))
+        q, moved_m, why = at_contact_q, 0.0, "nothing met"
+        for step in range(1, steps + 1):
+            goal = along_tool_z(contact, step * settings.seek_m / steps)
+            plan = self._wait_plan(io.plan_cartesian(
+                q, [goal], f"start=planned;speed={settings.seek_speed:g}"), record, "seek")
+            if plan.failed:
+                why = f"step {step} not planned: {plan.reason}"
+                break
+            q = self._run_into_contact(plan, "seek", record, None)
+            reached = io.tool_pose(q)
+            moved_m = float((reached[:3, 3] - contact[:3, 3]) @ contact[:3, 2])
+            if io.wait_vacuum(True, settings.seek_wait_s):
+                self.sealed_by_seek += 1
+                record.add_note(f"sealed {1000 * moved_m:.0f} mm on along the cup's axis "
+                                f"past the descend's end (step {step} of {steps})")
+                return q
+            if float(np.linalg.norm(goal[:3, 3] - reached[:3, 3])) > SEEK_AT_END_M:
+                # (or the driver refused its start: then the arm stands where it stood)
+                why = f"step {step} stopped {1000 * moved_m:.0f} mm on, on something it does " \
+                    "not seal on"
+                break
+        if q is at_contact_q:
+            record.add_note(f"sought on along the cup's axis: {why}")
+            return None
+        record.add_note(f"sought {1000 * moved_m:.0f} mm on along the cup's axis without a "
+                        f"seal: {why}")
+        return q
+
     def _unsealed(self, pick, at_contact_q, detection) -> str:
         """Where a cup that found no seal stood against its pick, for the report: stopped
         short of the descend's end, it met something first (another object, a wall, an edge);
@@ -2011,6 +2108,37 @@ def _reach_refused(descend) -> bool:
 def _name(record: PickRecord) -> str | None:
     """The name of the object a pick was made on, for the attempt counts (None: not known)."""
     return None if record.object_name in ("", "unknown") else record.object_name
+
+
+def push_inside(through_xy, direction_xy, back_m: float, ahead_m: float, bin_pose,
+                clear_m: float) -> tuple[float, float] | None:
+    """How far back and ahead of ``through_xy`` a push along the unit ``direction_xy`` (world,
+    [m]) may run, ``back_m`` and ``ahead_m`` cut to where the tool keeps ``clear_m`` from each
+    inner wall of ``bin_pose``; None where the cut push would not start at or behind
+    ``through_xy`` or would not reach past it by STIR_MIN_AHEAD_M. A push the planner found
+    against a wall (its 3 mm padding) was refused whole: in seeds 1041 and 1051 of every
+    1000-pick soak, all the stirs at an object in a corner near the arm's base, and the
+    object was left in the bin."""
+    matrix = bin_pose.matrix
+    rotation = matrix[:2, :2].T
+    point = rotation @ (np.asarray(through_xy, dtype=float) - matrix[:2, 3])
+    direction = rotation @ np.asarray(direction_xy, dtype=float)
+    half = np.asarray(bin_pose.inner_size_m[:2], dtype=float) / 2 - clear_m
+    if np.any(half <= 0.0):
+        return None
+    low, high = -math.inf, math.inf  # the push's parameter along direction inside the box
+    for axis in range(2):
+        if abs(direction[axis]) < 1e-9:
+            if abs(point[axis]) > half[axis]:
+                return None
+            continue
+        ends = sorted(((-half[axis] - point[axis]) / direction[axis],
+                       (half[axis] - point[axis]) / direction[axis]))
+        low, high = max(low, ends[0]), min(high, ends[1])
+    back, ahead = min(back_m, -low), min(ahead_m, high)
+    if back < 0.0 or ahead < STIR_MIN_AHEAD_M:
+        return None
+    return float(back), float(ahead)
 
 
 def stir_target(objects: list, stirs_before: int):

@@ -779,6 +779,11 @@ class StirIo(FakeIo):
     def report_phase(self, phase, program):
         pass
 
+    def bin_pose(self, name):
+        from cell_core.description import BinPose
+
+        return BinPose((0.45, -0.35), 0.0, (0.44, 0.32, 0.16))  # walls at x 0.23 and 0.67
+
 
 def test_a_stir_pushes_an_object_the_look_left_out_before_the_highest():
     """Put off as out of the arm's reach or over its attempt limit, an object is the one the
@@ -834,12 +839,43 @@ def test_a_stir_that_cannot_push_toward_the_centre_or_away_pushes_along_the_wall
     io = WallIo(unplannable=("refused",))
     task = BinTransferProgram(io, TaskSettings())
     swept = task._stir(type("D", (), {"objects": [soap], "picks": []})(), np.zeros(7), 1)
-    assert len(io.pushes) == 17  # 8 lines toward or away, each at two heights; then the side
+    # Each way, the long push and the short ones cut to 25 mm at the wall (the tool's 18 mm,
+    # the planner's 3 and 4 more), the same push once: 4 lines, each at two heights; then the
+    # side. Uncut, the 8 lines each way ran past the wall.
+    assert len(io.pushes) == 9
+    assert max(p[0] for push in io.pushes for p in push) == pytest.approx(0.67 - 0.025)
     start, down, end, up = io.pushes[-1]
     assert start[0] == pytest.approx(0.62 - 0.015) == end[0]  # 1.5 cm in from the object
     assert abs(end[1] - down[1]) == pytest.approx(0.032 + 0.08)
     assert start[2] == pytest.approx(0.08 + 0.15) and down[2] == pytest.approx(0.08)
     assert task.stir_records[-1].result == "stir" and swept is not None
+
+
+def test_a_push_is_cut_to_keep_the_tool_off_the_walls_and_dropped_where_it_cannot_pass():
+    from cell_core.description import BinPose
+    from task_node.program import push_inside
+
+    turned = BinPose((0.44, -0.37), np.radians(50.0), (0.44, 0.32, 0.16))
+    along_length = np.array([np.cos(np.radians(50.0)), np.sin(np.radians(50.0))])
+    centre = np.array([0.44, -0.37])
+    # Through the centre along the bin's length: 0.22 - 0.025 either way is left.
+    assert push_inside(centre, along_length, 0.3, 0.1, turned, 0.025) == \
+        pytest.approx((0.195, 0.1))
+    # 0.17 m along the length from the centre: 25 mm of it left behind, the end cut too.
+    near_wall = centre - 0.17 * along_length
+    assert push_inside(near_wall, along_length, 0.08, 0.08, turned, 0.025) == \
+        pytest.approx((0.025, 0.08))
+    assert push_inside(near_wall, -along_length, 0.08, 0.08, turned, 0.025) == \
+        pytest.approx((0.08, 0.025))
+    # An object whose centre lies nearer the wall than the clearance: no push starts behind
+    # it; one that ends less than 20 mm past it is not a push either.
+    in_corner = centre - 0.21 * along_length
+    assert push_inside(in_corner, along_length, 0.08, 0.08, turned, 0.025) is None
+    short_of_it = centre - 0.18 * along_length
+    assert push_inside(short_of_it, -along_length, 0.08, 0.08, turned, 0.025) is None
+    # Outside the bin altogether, or along a wall beyond the clearance
+    across = np.array([-along_length[1], along_length[0]])
+    assert push_inside(centre + 0.15 * across, along_length, 0.05, 0.05, turned, 0.025) is None
 
 
 def test_a_pick_without_a_seal_says_where_the_cup_stopped_against_the_descends_end():
@@ -862,6 +898,103 @@ def test_a_pick_without_a_seal_says_where_the_cup_stopped_against_the_descends_e
     assert "frame" not in at_end
     past = task._unsealed({"contact": contact}, np.array([0.45, -0.30, 0.075]), object())
     assert past.startswith("no seal: the cup stopped 5 mm past the descend's end")
+
+
+class SeekIo(FakeIo):
+    """Configurations are tool positions, the tool pointing down. The face lies at
+    ``face_z`` (None: nothing under the cup); the cup seals once its lip comes within the
+    bellows' 8 mm of it, if ``sealable``, and cannot go lower than the face; no line below
+    ``floor_z`` plans (the bin's floor)."""
+
+    def __init__(self, face_z, sealable=True, floor_z=0.0):
+        super().__init__({})
+        self.face_z, self.sealable, self.floor_z = face_z, sealable, floor_z
+        self.sealed = False
+        self.asked: list[tuple] = []
+
+    def tool_pose(self, q):
+        pose = np.diag([1.0, -1.0, -1.0, 1.0])
+        pose[:3, 3] = np.asarray(q, dtype=float)[:3]
+        return pose
+
+    def plan_cartesian(self, start_q, path, options):
+        self.asked.append((np.asarray(start_q, dtype=float), path[-1][:3, 3].copy(), options))
+        return len(self.asked) - 1
+
+    def wait_plan(self, key, timeout_s):
+        goal = self.asked[key][1]
+        plan = FakePlan(f"seek{key}", failed=goal[2] < self.floor_z)
+        plan.final_q = np.concatenate([goal, np.zeros(4)])
+        return plan
+
+    def execute(self, plan, contact=False):
+        assert contact
+        self.executed.append(plan.name)
+        q = plan.final_q.copy()
+        if self.face_z is not None:
+            q[2] = max(q[2], self.face_z)
+            self.sealed = self.sealable and q[2] <= self.face_z + 0.008
+        return q
+
+    def wait_vacuum(self, value, timeout_s):
+        return self.sealed
+
+    def vacuum(self):
+        return self.sealed
+
+
+def seek_from_end(io):
+    contact = np.diag([1.0, -1.0, -1.0, 1.0])
+    contact[:3, 3] = (0.45, -0.30, 0.08)  # pressed 4 mm past the face the look saw
+    task = BinTransferProgram(io, TaskSettings(seek_m=0.06, seek_step_m=0.012))
+    record = PickRecord(index=1)
+    return task, record, task._seek({"contact": contact}, np.array(
+        [0.45, -0.30, 0.0802, 0, 0, 0, 0]), record)
+
+
+def test_a_cup_without_a_seal_at_the_descends_end_goes_on_along_its_axis_until_it_seals():
+    """The face 42 mm lower than seen (seed 1075's jar in every 1000-pick soak): steps of
+    12 mm, slow, each from where the last ended, until the vacuum says sealed."""
+    io = SeekIo(face_z=0.084 - 0.042)
+    task, record, q = seek_from_end(io)
+    assert q is not None and q[2] == pytest.approx(0.044)
+    assert [round(goal[2], 3) for _, goal, _ in io.asked] == [0.068, 0.056, 0.044]
+    assert all(options == "start=planned;speed=0.2" for _, _, options in io.asked)
+    assert io.asked[1][0][2] == pytest.approx(0.068)  # from where the step before ended
+    assert task.seeks == 1 and task.sealed_by_seek == 1
+    assert record.note == "sealed 36 mm on along the cup's axis past the descend's end " \
+        "(step 3 of 5)"
+
+
+def test_a_seek_ends_at_the_floor_or_on_what_it_cannot_seal_on_and_says_so():
+    io = SeekIo(face_z=None, floor_z=0.025)  # nothing there: down to the floor's plan
+    task, record, q = seek_from_end(io)
+    assert q[2] == pytest.approx(0.032) and len(io.asked) == 5 and len(io.executed) == 4
+    assert record.note.startswith("sought 48 mm on along the cup's axis without a seal: "
+                                  "step 5 not planned")
+    assert task.seeks == 1 and task.sealed_by_seek == 0
+    io = SeekIo(face_z=0.062, sealable=False)  # a face too steep to seal on stops step 2
+    _, record, q = seek_from_end(io)
+    assert q[2] == pytest.approx(0.062) and len(io.asked) == 2
+    assert record.note == "sought 18 mm on along the cup's axis without a seal: step 2 " \
+        "stopped 18 mm on, on something it does not seal on"
+    io = SeekIo(face_z=None, floor_z=0.075)  # the floor right under it: it stays
+    task, record, q = seek_from_end(io)
+    assert q is None and not io.executed
+    assert record.note.startswith("sought on along the cup's axis: step 1 not planned")
+
+
+def test_a_cup_stopped_short_of_its_descends_end_or_a_seek_turned_off_does_not_go_on():
+    contact = np.diag([1.0, -1.0, -1.0, 1.0])
+    contact[:3, 3] = (0.45, -0.30, 0.08)
+    io = SeekIo(face_z=0.09, sealable=False)
+    task = BinTransferProgram(io, TaskSettings())
+    short = np.array([0.45, -0.30, 0.09, 0, 0, 0, 0])  # something stopped it 10 mm early
+    assert task._seek({"contact": contact}, short, PickRecord(index=1)) is None
+    off = BinTransferProgram(io, TaskSettings(seek_m=0.0))
+    assert off._seek({"contact": contact}, np.array([0.45, -0.30, 0.08, 0, 0, 0, 0]),
+                     PickRecord(index=1)) is None
+    assert not io.asked and task.seeks == 0
 
 
 def test_a_lift_that_ends_in_another_posture_is_followed_by_a_joint_move_onto_above_source():
