@@ -244,9 +244,10 @@ class TaskSettings:
     # time, at most seek_m in all, until it seals or something stops it: a guarded move, as a
     # suction cell's pick ends on a real arm. Each step is the bellows' reach to a surface
     # (compliance_m) and the press past it: a seal that forms in a step leaves the lip pressed
-    # as far as the usual descend does. In the four 1000-pick soaks before it, 7 of the 36
-    # suctions without a seal had no lip ray on an object, the face 9-63 mm farther on along
-    # the axis than the look had put it (seed 1075's jar, 42 mm, in every soak) [m].
+    # as far as the usual descend does. In the four 1000-pick soaks before it, 7 of the 25
+    # suctions without a seal had no lip ray on an object; in 6 an object lay 9-63 mm farther
+    # on along the axis than the look had put its face (seed 1075's jar, 42 mm, in every
+    # soak) [m].
     seek_m: float = 0.06
     seek_step_m: float = 0.012
     seek_speed: float = 0.2  # of the joint limits: into an object of unknown height
