@@ -1100,16 +1100,13 @@ class BinTransferProgram:
         clear_m = self.settings.tool_radius_m + self.settings.wall_padding_m + \
             STIR_WALL_MARGIN_M
         bin_pose = self.io.bin_pose("source")
-        inside = []
+        inside = {}  # by the push's numbers to the micrometre: the same push once
         for direction, through_xy, lengths in lines:
             cut = push_inside(through_xy, direction, *lengths, bin_pose, clear_m)
-            if cut is None:
-                continue
-            line = (direction, through_xy, cut)
-            if not any(np.allclose(line[0], other[0]) and np.allclose(line[1], other[1]) and
-                       np.allclose(line[2], other[2]) for other in inside):
-                inside.append(line)
-        return inside
+            if cut is not None:
+                key = tuple(np.round(np.concatenate([direction, through_xy, cut]), 6))
+                inside.setdefault(key, (direction, through_xy, cut))
+        return list(inside.values())
 
     def _stir(self, detection, above_source, index: int):
         """Recovery when objects are seen but none can be picked (a box leaning on a wall past
@@ -2120,10 +2117,8 @@ def push_inside(through_xy, direction_xy, back_m: float, ahead_m: float, bin_pos
     against a wall (its 3 mm padding) was refused whole: in seeds 1041 and 1051 of every
     1000-pick soak, all the stirs at an object in a corner near the arm's base, and the
     object was left in the bin."""
-    matrix = bin_pose.matrix
-    rotation = matrix[:2, :2].T
-    point = rotation @ (np.asarray(through_xy, dtype=float) - matrix[:2, 3])
-    direction = rotation @ np.asarray(direction_xy, dtype=float)
+    point = bin_pose.in_bin((*through_xy, 0.0))[:2]
+    direction = bin_pose.matrix[:2, :2].T @ np.asarray(direction_xy, dtype=float)
     half = np.asarray(bin_pose.inner_size_m[:2], dtype=float) / 2 - clear_m
     if np.any(half <= 0.0):
         return None
